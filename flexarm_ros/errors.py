@@ -38,3 +38,7 @@ class IdentificationError(FlexarmError, ValueError):
 
 class BagError(FlexarmError):
     """A bag cannot be written or read, or lacks what an analysis needs."""
+
+
+class FrfFileError(IdentificationError):
+    """An FRF file is missing, malformed or inconsistent."""
