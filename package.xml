@@ -23,6 +23,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- drive_bridge: CANopen CiA 402 over python-can (canopen itself installs from PyPI). -->
+  <exec_depend>python3-can</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

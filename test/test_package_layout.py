@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import ast
+import math
 import json
 import os
 import re
@@ -317,7 +318,13 @@ def test_config_file_is_a_ros_parameter_file(path: Path) -> None:
                     assert node.has_parameter(key), f"{path.name} {where}: {key!r} not loaded"
                     got = node.get_parameter(key).value
                     got = list(got) if isinstance(value, list) else got
-                    assert got == value, f"{path.name} {where}: {key!r} = {got!r} != {value!r}"
+                    same = got == value or (
+                        isinstance(got, float)
+                        and isinstance(value, float)
+                        and math.isnan(got)
+                        and math.isnan(value)
+                    )
+                    assert same, f"{path.name} {where}: {key!r} = {got!r} != {value!r}"
             finally:
                 node.destroy_node()
     finally:
