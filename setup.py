@@ -10,6 +10,7 @@ package_name = "flexarm_ros"
 NODES = [
     "drive_bridge",
     "plant_sim",
+    "recorder",
 ]
 
 setup(

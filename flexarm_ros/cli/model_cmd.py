@@ -93,6 +93,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:  # noqa: ANN401 - pr
     )
     poles.add_argument("--json", action="store_true", help="print a JSON object")
     poles.set_defaults(func=run_poles)
+    from flexarm_ros.cli.export_cmd import add_export_parser
+
+    add_export_parser(sub)
     parser.set_defaults(func=run)
     return parser
 

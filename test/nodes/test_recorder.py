@@ -1,0 +1,209 @@
+"""Tests of the recorder node (flexarm_ros.nodes.recorder): discovery, QoS, services, crash."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    DurabilityPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from rosbags.interfaces import QosDurability, QosReliability  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from flexarm_ros.io.bags import read_bag  # noqa: E402
+from flexarm_ros.nodes.recorder import RecorderNode, offered_qos  # noqa: E402
+
+pytestmark = pytest.mark.ros
+REPO = Path(__file__).resolve().parents[2]
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def test_offered_qos_conversion_keeps_policies_and_infinite_durations():
+    q = offered_qos(qos_profile_sensor_data)
+    assert q.reliability == QosReliability.BEST_EFFORT and q.depth == 5
+    assert q.durability == QosDurability.VOLATILE
+    latched = offered_qos(QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    assert latched.reliability == QosReliability.RELIABLE
+    assert latched.durability == QosDurability.TRANSIENT_LOCAL
+
+
+def _spin_until(executor, condition, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+        if condition():
+            return True
+    return False
+
+
+def _call(executor, node, name: str) -> Trigger.Response:
+    client = node.create_client(Trigger, name)
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(Trigger.Request())
+    assert _spin_until(executor, future.done, 10.0)
+    node.destroy_client(client)
+    return future.result()
+
+
+def _joint(k: int) -> JointState:
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(1_000_000_000 + k * 1_000_000, 10**9)
+    msg.name = ["motor_joint"]
+    msg.position = [float(k)]
+    msg.velocity = [0.0]
+    msg.effort = [0.0]
+    return msg
+
+
+def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_path):
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        pub = rclpy.create_node("test_recorder_publisher", context=context)
+        p_joint = pub.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        p_cmd = pub.create_publisher(JointState, "torque_cmd", RELIABLE)
+        p_design = pub.create_publisher(
+            String, "excitation/design",
+            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        p_design.publish(String(data=json.dumps({"kind": "multisine", "lines": 3})))
+        rec = RecorderNode(context=context, parameter_overrides=[
+            Parameter("output", value=str(tmp_path / "bag")),
+            Parameter("autostart", value=False),
+            Parameter("discovery_period", value=0.1),
+            Parameter("flush_period", value=0.05),
+        ])
+        executor.add_node(pub)
+        executor.add_node(rec)
+        wanted = {"/joint_states", "/torque_cmd", "/excitation/design"}
+        assert _spin_until(executor, lambda: wanted <= set(rec.status()["subscribed"]), 15.0)
+        subscribed = rec.status()["subscribed"]
+        assert subscribed["/joint_states"] == {"type": "sensor_msgs/msg/JointState",
+                                               "reliability": "best_effort"}
+        assert subscribed["/torque_cmd"]["reliability"] == "reliable"
+        assert subscribed["/excitation/design"]["type"] == "std_msgs/msg/String"
+        assert "/accel" in rec.status()["waiting"]
+
+        assert _call(executor, pub, "/recorder/stop").success is False  # not recording yet
+        res = _call(executor, pub, "/recorder/start")
+        assert res.success and res.message == str(tmp_path / "bag")
+        assert _call(executor, pub, "/recorder/start").success is False  # already
+        # the latched design arrives on the transient-local subscription after start? It was
+        # received before start (ignored); publish it again while recording
+        p_design.publish(String(data=json.dumps({"kind": "multisine", "lines": 3})))
+        for k in range(300):
+            p_joint.publish(_joint(k))
+            p_cmd.publish(_joint(k))
+            executor.spin_once(timeout_sec=0.002)
+            if k == 149:
+                _spin_until(executor, lambda: rec.status()["topic_counts"].get(
+                    "/torque_cmd", 0) >= 150, 5.0)
+                split = _call(executor, pub, "/recorder/split")
+                assert split.success and split.message.endswith("bag_1.mcap")
+        assert _spin_until(executor, lambda: rec.status()["topic_counts"].get(
+            "/torque_cmd", 0) == 300, 10.0)
+        _spin_until(executor, lambda: False, 0.3)  # let best-effort stragglers arrive
+        stop = _call(executor, pub, "/recorder/stop")
+        assert stop.success and stop.message.startswith(str(tmp_path / "bag"))
+        again = _call(executor, pub, "/recorder/start")  # a second bag gets a suffix
+        assert again.success and again.message == str(tmp_path / "bag_1")
+        _call(executor, pub, "/recorder/stop")
+        rec.destroy_node()
+        pub.destroy_node()
+    finally:
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    meta = info["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == ["bag_0.mcap", "bag_1.mcap"]
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    offered = topics["/joint_states"]["topic_metadata"]["offered_qos_profiles"]
+    assert [q["reliability"] for q in offered] == ["best_effort"]
+    assert topics["/excitation/design"]["topic_metadata"]["offered_qos_profiles"][0][
+        "durability"] == "transient_local"
+    bag = read_bag(tmp_path / "bag", ["joint_states", "torque_cmd", "excitation/design"])
+    cmd = bag["torque_cmd"]
+    np.testing.assert_array_equal(cmd["position"][:, 0], np.arange(300.0))  # reliable: all
+    js = bag["joint_states"]["position"][:, 0]
+    assert js.size >= 285 and np.all(np.diff(js) > 0)  # best effort: in order, few if any lost
+    assert bag["excitation/design"].json() == [{"kind": "multisine", "lines": 3}]
+    np.testing.assert_array_equal(bag["torque_cmd"].stamp,
+                                  1_000_000_000 + 1_000_000 * np.arange(300))
+    assert all(t.log_time[0] > 1.6e18 for t in bag.topics.values())  # wall clock log times
+
+
+def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
+    """kill -9 mid-recording: the bag is recovered with every message up to the last flush."""
+    bag = tmp_path / "crash"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flexarm_ros.nodes.recorder", "--ros-args",
+         "-p", f"output:={bag}", "-p", "topics:=['joint_states']", "-p", "flush_period:=0.1",
+         "-p", "discovery_period:=0.1"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    statuses: list[dict] = []
+    rate = 1000.0
+    published = 0
+    try:
+        node = rclpy.create_node("test_recorder_crash", context=context)
+        executor.add_node(node)
+        pub = node.create_publisher(JointState, "joint_states", RELIABLE)
+        node.create_subscription(String, "/recorder/status",
+                                 lambda m: statuses.append(json.loads(m.data)), 100)
+        assert _spin_until(executor, lambda: bool(statuses) and "/joint_states" in statuses[-1][
+            "subscribed"], 30.0), "the recorder did not subscribe"
+        start = time.monotonic()
+        while time.monotonic() - start < 3.0:
+            due = int((time.monotonic() - start) * rate)
+            while published < due:
+                pub.publish(_joint(published))
+                published += 1
+            executor.spin_once(timeout_sec=0.0005)
+        last = max((s["flushed_topic_counts"].get("/joint_states", 0) for s in statuses),
+                   default=0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        node.destroy_node()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (bag / "metadata.yaml").exists()
+    data = read_bag(bag)
+    assert [i.kind for i in data.issues] == ["recovered"], data.report()
+    pos = data["joint_states"]["position"][:, 0]
+    # a contiguous prefix of what was published, at least everything reported as flushed
+    np.testing.assert_array_equal(pos, np.arange(pos.size, dtype=float))
+    assert pos.size >= last > 0.5 * published
+    lost = published - pos.size
+    window_ms = 1e3 * lost / rate
+    print(f"\n[recorder crash] published {published}, last reported flushed {last}, read "
+          f"{pos.size}, lost {lost} (= {window_ms:.0f} ms at {rate:g} Hz; flush period 100 ms)")
+    assert lost <= rate * 0.6  # one flush period + DDS/executor latency on a loaded machine
