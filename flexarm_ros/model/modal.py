@@ -21,6 +21,7 @@ File format (``.npz``, see :func:`save_modal_data`):
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,12 +193,24 @@ def load_modal_data(path: str | Path) -> ModalData:
     if not path.is_file():
         msg = f"Modal data file {str(path)!r} does not exist."
         raise PlantFileError(msg)
+    arrays: dict[str, np.ndarray] = {}
+    single_array = False
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError) as err:
+        loaded = np.load(path, allow_pickle=False)
+        if isinstance(loaded, np.lib.npyio.NpzFile):
+            with loaded as npz:
+                arrays = {key: np.asarray(npz[key]) for key in npz.files}
+        else:  # a bare .npy array: readable, but not an archive
+            single_array = True
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         msg = f"Modal data file {str(path)!r} is not a readable NPZ archive: {err}."
         raise PlantFileError(msg) from err
+    if single_array:
+        msg = (
+            f"Modal data file {str(path)!r} holds a single NumPy array (.npy), "
+            "not an NPZ archive."
+        )
+        raise PlantFileError(msg)
     missing = [k for k in ("omega", "actuator", "sensors", "sensor_names") if k not in arrays]
     if missing:
         msg = f"Modal data file {str(path)!r} lacks the required array(s) {missing!r}."

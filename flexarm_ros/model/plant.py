@@ -18,6 +18,7 @@ outputs ``motor_angle`` [rad], ``motor_velocity`` [rad/s], ``arm_acceleration`` 
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,7 +80,11 @@ class Plant:
     def __post_init__(self) -> None:
         arrays = {}
         for name in ("A", "B", "C", "D"):
-            value = np.array(getattr(self, name), dtype=float, copy=True)
+            raw = getattr(self, name)
+            if np.iscomplexobj(raw):  # a cast to float would silently drop the imaginary part
+                msg = f"Plant matrix {name} must be real, found complex entries."
+                raise ModelError(msg)
+            value = np.array(raw, dtype=float, copy=True)
             if value.ndim != 2:
                 msg = f"Plant matrix {name} must be 2-D, found shape {value.shape}."
                 raise ModelError(msg)
@@ -193,10 +198,12 @@ class Plant:
 
         Notes
         -----
-        The state matrix is balanced (diagonal similarity) and reduced once to upper Hessenberg
-        form, ``A = Q H Q^T``, so that
-        every frequency costs one Hessenberg solve; the result is exact up to rounding
-        (no diagonalisation, so defective matrices such as a rigid-body double integrator are fine).
+        The state matrix is balanced once by a diagonal similarity of powers of two (exact in
+        floating point) and every frequency costs one LU solve of ``(jw I - A_bal)``; the result
+        is exact up to rounding (no diagonalisation, so defective matrices such as a rigid-body
+        double integrator are fine). An orthogonal (Hessenberg) reduction is deliberately not
+        used: it smears the exact zeros of the rigid-body block and costs up to 1e-4 relative
+        accuracy near ``s = 0`` (and near ``z = 1`` for discrete models).
         """
         w = np.atleast_1d(np.asarray(omega, dtype=float))
         return evaluate_state_space(self.A, self.B, self.C, self.D, 1j * w)
@@ -222,7 +229,7 @@ def evaluate_state_space(
 ) -> ComplexArray:
     """Evaluate ``C (s I - A)^-1 B + D`` at complex points ``s`` (shape (k,)) → (p, m, k).
 
-    Uses one Hessenberg reduction of A and a linear solve per point.
+    Uses one diagonal balancing of A (exact) and a linear solve per point.
     """
     s = np.atleast_1d(np.asarray(s, dtype=complex))
     n = a.shape[0]
@@ -235,9 +242,11 @@ def evaluate_state_space(
     # digits otherwise (A_bal = T^-1 A T with T diagonal).
     a_bal, scale = scipy.linalg.matrix_balance(a, permute=False, separate=True)
     t = scale[0]
-    h, q = scipy.linalg.hessenberg(a_bal, calc_q=True)
-    bq = q.T @ (b / t[:, None])  # (n, m)
-    cq = (c * t[None, :]) @ q  # (p, n)
+    # No orthogonal reduction here: it would mix the exact zeros of rigid-body blocks and lose up
+    # to 1e-4 relative accuracy near s = 0 (z = 1).
+    h = a_bal
+    bq = b / t[:, None]  # (n, m)
+    cq = c * t[None, :]  # (p, n)
     eye = np.eye(n)
     # Batched solve: (k, n, n) stacks are cheap for n ~ 30 and k ~ 1e4.
     chunk = max(1, 200_000 // (n * n))
@@ -271,12 +280,21 @@ def load_plant(path: str | Path) -> Plant:
     if not path.is_file():
         msg = f"Plant file {str(path)!r} does not exist."
         raise PlantFileError(msg)
+    arrays: dict[str, np.ndarray] = {}
+    single_array = False
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except (OSError, ValueError) as err:
+        loaded = np.load(path, allow_pickle=False)
+        if isinstance(loaded, np.lib.npyio.NpzFile):
+            with loaded as data:
+                arrays = {key: np.asarray(data[key]) for key in data.files}
+        else:  # a bare .npy array: readable, but not an archive
+            single_array = True
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         msg = f"Plant file {str(path)!r} is not a readable NPZ archive: {err}."
         raise PlantFileError(msg) from err
+    if single_array:
+        msg = f"Plant file {str(path)!r} holds a single NumPy array (.npy), not an NPZ archive."
+        raise PlantFileError(msg)
     missing = [k for k in ("A", "B", "C", "D") if k not in arrays]
     if missing:
         msg = f"Plant file {str(path)!r} lacks the required array(s) {missing!r}."

@@ -281,19 +281,32 @@ def select_modes_balanced(
         raise ModelError("Balanced mode selection needs positive damping on every flexible mode.")
     plant = modal_state_space(sub, zeta, ActuatorModel(bandwidth=math.inf))
     rows = [plant.output_index(o) for o in outputs]
-    a, b, c = plant.A, plant.B, plant.C[rows]
+    # Gramians in scaled coordinates x_s = S x, S = diag(w_i, 1) per mode (eta*w, eta'): in the
+    # physical coordinates ||A|| ~ w_max^2 and the Lyapunov solves lose the small Hankel singular
+    # values (and even the leading ones to ~1e-3); scaled, ||A_s|| ~ w_max.
+    scale = np.repeat(sub.omega, 2)
+    scale[1::2] = 1.0
+    a = plant.A * scale[:, None] / scale[None, :]
+    b = plant.B * scale[:, None]
+    c = plant.C[rows] / scale[None, :]
     with warnings.catch_warnings():
         # Lightly damped modes trip scipy's near-singularity warning; the residual is checked.
         warnings.simplefilter("ignore", RuntimeWarning)
         wc = scipy.linalg.solve_continuous_lyapunov(a, -b @ b.T)
-    h2 = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", c, wc, c), 1e-300))
-    c = c / h2[:, None]
+    h2_sq = np.einsum("ij,jk,ik->i", c, wc, c)
+    if not (np.all(np.isfinite(h2_sq)) and np.all(h2_sq > 0.0)):
+        msg = (
+            "Gramian computation failed for the balanced mode selection (damping too small?); "
+            f"squared H2 norms of the outputs {h2_sq!r}."
+        )
+        raise ModelError(msg)
+    c = c / np.sqrt(h2_sq)[:, None]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         wo = scipy.linalg.solve_continuous_lyapunov(a.T, -c.T @ c)
     for gram, rhs, mat in ((wc, b @ b.T, a), (wo, c.T @ c, a.T)):
         residual = np.linalg.norm(mat @ gram + gram @ mat.T + rhs) / max(np.linalg.norm(rhs), 1e-300)
-        if residual > 1e-6:
+        if not residual <= 1e-6:
             msg = f"Gramian computation is inaccurate (relative residual {residual:.2e})."
             raise ModelError(msg)
     wc = 0.5 * (wc + wc.T)
@@ -302,7 +315,10 @@ def select_modes_balanced(
     lo = _psd_factor(wo)
     u, hsv, vt = scipy.linalg.svd(lo.T @ lc)
     keep = hsv > hsv[0] * 1e-14
-    t = lc @ vt.T[:, keep] / np.sqrt(hsv[keep])[None, :]  # x = T z, (n, r)
+    # x = T z, (n, r), back in the physical coordinates x = S^-1 x_s.
+    t = (lc @ vt.T[:, keep] / np.sqrt(hsv[keep])[None, :]) / scale[:, None]
+    wc = wc / (scale[:, None] * scale[None, :])  # physical-coordinate Gramians
+    wo = wo * (scale[:, None] * scale[None, :])
     k = candidates.size
     energy = (t**2).reshape(k, 2, -1).sum(axis=1)  # (k modes, r balanced states)
     share = energy / energy.sum(axis=0, keepdims=True)
@@ -343,7 +359,8 @@ def build_rom(
     modal : ModalData
         All available modes (e.g. the 50 lowest of an FEA, or the analytical model's).
     n_modes : int, optional
-        Flexible modes to keep by balanced selection; all below ``cutoff`` when omitted.
+        Flexible modes to keep by balanced selection; all below ``cutoff`` when omitted (then no
+        selection is run and ``Rom.selection`` is None).
     cutoff : float
         Modal-truncation frequency [rad/s].
     damping : float or array_like
@@ -361,9 +378,13 @@ def build_rom(
         below = [
             i for i in range(modal.n_modes) if i not in set(rigid.tolist()) and modal.omega[i] <= cutoff
         ]
-        count = len(below) if n_modes is None else n_modes
-        selection = select_modes_balanced(modal, count, damping=zeta_all, cutoff=cutoff)
-        kept = selection.kept
+        if n_modes is None:
+            # Everything below the cutoff is kept: no selection (and no Gramians, which do not
+            # exist for undamped modes) is needed.
+            kept = tuple(sorted(rigid.tolist() + below))
+        else:
+            selection = select_modes_balanced(modal, n_modes, damping=zeta_all, cutoff=cutoff)
+            kept = selection.kept
     bad = [i for i in kept if not 0 <= i < modal.n_modes]
     if bad:
         msg = f"Mode indices {bad!r} do not exist (modal data holds {modal.n_modes} modes)."

@@ -32,14 +32,16 @@ ACCEL_FRAME = "arm_accelerometer"
 
 
 def sensor_qos(reliable: bool) -> QoSProfile:
-    """QoS of the sensor topics: sensor-data (best effort, keep last 5) or reliable keep-last 10.
+    """QoS of the sensor topics: sensor-data (best effort, keep last 5) or reliable keep-last 1000.
 
-    Subscribers in this package use the best-effort profile, which connects to both.
+    Subscribers in this package use the best-effort profile, which connects to both. The reliable
+    history is deep because a reliable keep-last writer overwrites samples that a stalled reader
+    (recorder, estimator) has not acknowledged yet.
     """
     if not reliable:
         return qos_profile_sensor_data
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
+        history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
     )
 
 

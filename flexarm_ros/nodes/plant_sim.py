@@ -14,7 +14,8 @@ Topics (all relative, SI units)
     effort[0] = torque command [N m]; ``header.stamp`` = the sample it answers. Best effort
     subscription (connects to reliable and best-effort publishers).
 ``/clock`` (rosgraph_msgs/Clock, published in lock-step mode)
-    Simulated time, one message per sample.
+    Simulated time, one message per sample (published right after the sample's ``joint_states``
+    and ``accel``).
 ``~/status`` (std_msgs/String, published at 2 Hz): JSON with step, time, load position,
     counters (rejected commands, lock-step timeouts, stale commands).
 
@@ -24,7 +25,10 @@ Timing modes (parameter ``timing_mode``, read-only)
 ``sample_rate``, with the latest command held (samples are published in bursts; simulated time
 tracks wall time, ``real_time_overruns`` counts samples skipped when the process falls behind).
 ``lock_step``: once ``torque_cmd`` has a publisher and ``joint_states`` a subscriber, sample k is
-published and step k+1 is computed only when the command stamped with sample k's time arrives;
+published and step k+1 is computed only when the command stamped with sample k's time arrives
+(the graph can list a subscriber before DDS delivers to it: sample 0 goes out 0.1 s after both
+endpoints are seen and is re-sent every 0.5 s until a first command arrives, so a controller
+should ignore a duplicate stamp);
 after ``lock_step.timeout`` seconds of wall time the held command is applied instead and
 ``lock_step_timeouts`` is incremented.
 
@@ -63,7 +67,7 @@ from flexarm_ros.nodes._common import (
 from rclpy.qos import qos_profile_sensor_data
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
-__all__ = ["PlantSimNode", "main"]
+__all__ = ["PlantSimNode", "main", "spin_events"]
 
 
 class PlantSimNode(Node):
@@ -87,6 +91,9 @@ class PlantSimNode(Node):
         self._t0 = 0.0
         self._started = False
         self._waiting_since = 0.0
+        self._last_publish = 0.0
+        self._answered = False
+        self._ready_since: float | None = None
         self._current_stamp_ns = 0
         self._joint_msg = JointState()
         self._joint_msg.name = [MOTOR_JOINT]
@@ -226,18 +233,28 @@ class PlantSimNode(Node):
         self._current_stamp_ns = ns
         stamp = self._joint_msg.header.stamp
         stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
-        if self._pub_clock is not None:
-            self._clock_msg.clock.sec = stamp.sec
-            self._clock_msg.clock.nanosec = stamp.nanosec
-            self._pub_clock.publish(self._clock_msg)
         self._joint_msg.position = [m.position]
         self._joint_msg.velocity = [m.velocity]
         self._joint_msg.effort = [m.effort]
         self._imu_msg.header.stamp = stamp
         self._imu_msg.linear_acceleration.y = m.acceleration
+        self._clock_msg.clock.sec = stamp.sec
+        self._clock_msg.clock.nanosec = stamp.nanosec
+        # joint_states first: it is what a lock-step controller answers, so it can compute while
+        # the accelerometer sample and /clock are still being published.
         self._pub_joint.publish(self._joint_msg)
         self._pub_accel.publish(self._imu_msg)
-        self._waiting_since = time.monotonic()
+        if self._pub_clock is not None:
+            self._pub_clock.publish(self._clock_msg)
+        self._waiting_since = self._last_publish = time.monotonic()
+
+    def _republish_sample(self) -> None:
+        # The same messages again (no new measurement, so noise and state are untouched).
+        self._pub_joint.publish(self._joint_msg)
+        self._pub_accel.publish(self._imu_msg)
+        if self._pub_clock is not None:
+            self._pub_clock.publish(self._clock_msg)
+        self._last_publish = time.monotonic()
 
     def _on_command(self, msg: JointState) -> None:
         if not msg.effort:
@@ -250,16 +267,29 @@ class PlantSimNode(Node):
         if not self._started or stamp_to_ns(msg.header.stamp) != self._current_stamp_ns:
             self.stale_commands += 1
             return
+        self._answered = True
         self.sim.apply(float(msg.effort[0]))
         self.sim.advance()
         self._publish_sample()
 
     def _lock_step_poll(self) -> None:
+        now = time.monotonic()
         if not self._started:
             if self.count_publishers("torque_cmd") > 0 and self.count_subscribers("joint_states") > 0:
-                self._started = True
-                self._publish_sample()
+                # Start-up race: the graph lists a subscriber before DDS delivers data to it.
+                # Give the match 0.1 s before sample 0 goes out.
+                if self._ready_since is None:
+                    self._ready_since = now
+                elif now - self._ready_since >= 0.1:
+                    self._started = True
+                    self._publish_sample()
+            else:
+                self._ready_since = None
             return
+        if not self._answered and now - self._last_publish > 0.5:
+            # ... and if sample 0 was lost all the same, send it again every 0.5 s until a
+            # first command answers.
+            self._republish_sample()
         timeout = float(self._param("lock_step.timeout"))
         if time.monotonic() - self._waiting_since > timeout:
             self.lock_step_timeouts += 1
@@ -298,13 +328,49 @@ class PlantSimNode(Node):
         self._pub_status.publish(String(data=json.dumps(status)))
 
 
+def spin_events(node: Node) -> None:
+    """Spin ``node`` with ``rclpy.experimental.EventsExecutor`` until SIGINT/SIGTERM or shutdown.
+
+    The EventsExecutor runs the lock-step loop 2-3x faster than ``rclpy.spin``'s
+    SingleThreadedExecutor (bench/bench_sim.py). Two quirks of the rclpy 7.1.x wheels are handled
+    here: its ``spin()`` and ``spin_until_future_complete`` without a timeout never run timers
+    and do not return on shutdown (so it is spun in slices with a timeout), and a
+    KeyboardInterrupt raised inside a callback run by it is logged as a fatal callback error
+    (so SIGINT/SIGTERM only complete a future that ends the spin; install this with
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``).
+    """
+    import signal
+
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    stop = Future()
+
+    def request_stop(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal API
+        if not stop.done():
+            stop.set_result(signum)
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while rclpy.ok(context=node.context) and not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.5)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        executor.shutdown(timeout_sec=1.0)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros plant_sim``."""
-    rclpy.init(args=args)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = PlantSimNode()
-        rclpy.spin(node)
+        spin_events(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except FlexarmError as err:

@@ -115,6 +115,8 @@ class DiscretePlant:
 
     def output(self, u: ArrayLike | float = 0.0) -> FloatArray:
         """Output ``y[k] = Cd x[k] + Dd u`` at the current state without advancing, shape (p,)."""
+        if self._m == 1 and type(u) is float:  # fast path (the simulator node, every sample)
+            return self.Cd @ self._z[: self._n] + self.Dd[:, 0] * u
         uu = np.broadcast_to(np.asarray(u, dtype=float), (self._m,))
         return self.Cd @ self._z[: self._n] + self.Dd @ uu
 
@@ -132,9 +134,9 @@ class DiscretePlant:
             Output y[k], shape (p,) (a view valid until the next call; copy to keep).
         """
         z = self._z
-        if self._m == 1:
+        if self._m == 1 and type(u) is float:  # fast path of the per-sample loop
             z[self._n] = u
-        else:
+        else:  # arrays of shape (m,) (also (1,)) and other scalars broadcast into the slot
             z[self._n :] = u
         np.dot(self._fused, z, out=self._out)
         z[: self._n] = self._out[: self._n]

@@ -282,7 +282,10 @@ class PlantSimulator:
 
     def advance(self) -> None:
         """Apply the held command over one sample: ``x[k+1] = Ad x[k] + Bd u[k]``."""
-        velocity = float(self.discrete.output(self.applied_torque)[self._i_velocity])
+        r = self.realism
+        velocity = 0.0
+        if r.coulomb_friction or r.viscous_friction:  # only friction needs the velocity
+            velocity = float(self.discrete.output(self.applied_torque)[self._i_velocity])
         self.applied_torque = self._torque(velocity)
         self.discrete.step(self.applied_torque)
         self.step_index += 1
