@@ -28,6 +28,7 @@ case $command in
     "$repo/scripts/ensure_venv.sh"
     export AMENT_PREFIX_PATH=$venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}
     export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+    export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
     if [[ $command == demo ]]; then
       set -- demo "$@"
     fi
@@ -44,6 +45,9 @@ case $command in
       export ROS_DOMAIN_ID=$((RANDOM % 100 + 1))
     fi
     export MPLBACKEND=Agg
+    # One BLAS thread per process: on this 2-core machine every node is its own process, and
+    # multithreaded OpenBLAS makes the small dense products 2-4x slower under contention.
+    export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
     export PYTHONDONTWRITEBYTECODE=1
     unset PYTHONPATH  # a sourced /opt/ros setup would mix another rclpy into the venv's
     if [[ $# -eq 0 ]]; then
