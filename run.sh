@@ -36,6 +36,9 @@ case $command in
     ;;
   test)
     "$repo/scripts/ensure_venv.sh"
+    # The FEA tests run CalculiX (ccx); installed from Debian's packages when missing (root only;
+    # elsewhere those tests are skipped with the reason).
+    "$repo/scripts/install_calculix.sh" || echo "run.sh: CalculiX unavailable; FEA tests will be skipped." >&2
     cd "$repo"
     # Isolation of the test run: only the venv's ROS packages, DDS on this machine only, a domain of
     # its own (test/conftest.py draws another one unless FLEXARM_TEST_DOMAIN_FIXED is set), no GUI.

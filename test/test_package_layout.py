@@ -27,7 +27,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "flexarm_ros"
 SOURCE = REPO / PACKAGE
-CORE_SUBPACKAGES = ("model", "sim", "control", "ident", "io")
+CORE_SUBPACKAGES = ("model", "sim", "control", "ident", "io", "fea")
 # Adapter layers that the core must not import either (they pull in rclpy / ament).
 ADAPTER_PACKAGES = (f"{PACKAGE}.nodes", f"{PACKAGE}.cli")
 # Third-party modules with a rosdep key: the import name -> the key package.xml must list.

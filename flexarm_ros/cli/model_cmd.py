@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from flexarm_ros.cli import fea_cmd
 from flexarm_ros.cli.paths import default_config_path
 from flexarm_ros.errors import FlexarmError
 from flexarm_ros.model.arm import PUBLISHED_PARAMETERS, ArmParameters, load_arm_parameters
@@ -65,6 +66,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:  # noqa: ANN401 - pr
         description="Analytical Euler-Bernoulli FE model of the rotating flexible arm.",
     )
     sub = parser.add_subparsers(dest="model_command", metavar="COMMAND", required=True)
+    fea_cmd.add_fea_parser(sub)
     poles = sub.add_parser(
         "poles",
         help="print the poles of the linearised model [rad/s]",
