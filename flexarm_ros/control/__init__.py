@@ -12,6 +12,10 @@ closed_loop_state_space, closed_loop_poles, is_stable, sensitivity_functions
     Loop analysis: poles of the discrete loop, S, T, PS, CS.
 prediction_error_indices, step_response_metrics, disturbance_response_metrics
     Eq. (50) and step-response figures.
+RegionProblem, Constraint, FrfPlant, compute_region, find_optimum
+    The H-infinity admissible (kp, ki) set for many plants and its optimum (eq. 34-38, 48).
+verify_controller, verify_optimum, hinf_norm
+    Independent check of a chosen point: norms per plant and constraint, poles, margins.
 """
 
 from __future__ import annotations
@@ -29,6 +33,19 @@ from flexarm_ros.control.closed_loop import (
     simulate_step_disturbance,
     simulate_step_reference,
 )
+from flexarm_ros.control.hinf_region import (
+    ActiveConstraint,
+    Constraint,
+    FrfPlant,
+    InfeasibilityReport,
+    Optimum,
+    PlantRegion,
+    RegionProblem,
+    RegionResult,
+    compute_region,
+    find_optimum,
+    tustin_integrator,
+)
 from flexarm_ros.control.metrics import (
     DisturbanceMetrics,
     PredictionErrorIndices,
@@ -38,6 +55,15 @@ from flexarm_ros.control.metrics import (
     prediction_error_indices,
     resample,
     step_response_metrics,
+)
+from flexarm_ros.control.verification import (
+    MarginCheck,
+    NormCheck,
+    StabilityCheck,
+    VerificationReport,
+    hinf_norm,
+    verify_controller,
+    verify_optimum,
 )
 from flexarm_ros.control.velocity_controller import (
     ANTIWINDUP_STRATEGIES,
@@ -65,19 +91,34 @@ __all__ = [
     "DEFAULT_SAMPLE_TIME",
     "MARGINAL_TOLERANCE",
     "NYQUIST_MARGIN",
+    "ActiveConstraint",
     "AntiwindupStrategy",
     "ClosedLoopResponse",
     "ClosedLoopSystem",
+    "Constraint",
     "ControllerDesign",
     "DisturbanceMetrics",
+    "FrfPlant",
+    "InfeasibilityReport",
     "LoopResponse",
+    "MarginCheck",
+    "NormCheck",
+    "Optimum",
+    "PlantRegion",
     "PredictionErrorIndices",
+    "RegionProblem",
+    "RegionResult",
+    "StabilityCheck",
     "StepMetrics",
     "VelocityController",
+    "VerificationReport",
     "check_design_change",
     "closed_loop_poles",
     "closed_loop_state_space",
+    "compute_region",
     "disturbance_response_metrics",
+    "find_optimum",
+    "hinf_norm",
     "is_stable",
     "notch_damping_from_depth_width",
     "prediction_error",
@@ -88,4 +129,7 @@ __all__ = [
     "simulate_step_disturbance",
     "simulate_step_reference",
     "step_response_metrics",
+    "tustin_integrator",
+    "verify_controller",
+    "verify_optimum",
 ]
