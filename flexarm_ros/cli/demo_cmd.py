@@ -1,9 +1,22 @@
-"""``flexarm demo``: the main job — start the ROM simulator node and show it publishing.
+"""``flexarm demo``: the paper's whole workflow, live in the node graph, on the simulated arm.
 
-The demo runs the ``plant_sim`` node as a separate process on an isolated DDS domain (a domain
-id of its own, localhost discovery only), drives it with a torque pulse train on ``torque_cmd``
-and reports what the node publishes (rates, motor velocity, arm acceleration). The figures are
-printed and written to ``DIR/summary.json``.
+The demo starts ``plant_sim`` (lock-step simulated time by default, real time on request),
+``velocity_controller`` (conservative starting gains), ``excitation``, ``frf_estimator``,
+``tuner`` and ``recorder`` as separate processes on a DDS domain of their own, and orchestrates
+them over ROS interfaces only (parameters, services, topics):
+
+1. identification: for each load position of the design grid (``load_position`` set live on
+   ``plant_sim``), a multisine experiment with the excitation at the torque input; the
+   ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration;
+2. tuning: ``tuner/tune`` computes the H-infinity region for all measured FRFs (Ms < 1.4) and sets
+   ``gains.p`` and ``gains.i`` on the controller in one atomic request;
+3. validation: a velocity step and a step input disturbance (the controller's built-in test
+   signals) at the worst-case load position, recorded;
+4. the recorder closes the bag, ``flexarm analyze`` writes the HTML report, and a summary is
+   printed and written to ``DIR/summary.json``.
+
+Everything the nodes use comes from the config directory (``config/<node>.yaml`` plus the
+per-node overrides of ``config/demo.yaml``). Ctrl-C stops every node cleanly and keeps the bag.
 """
 
 from __future__ import annotations
@@ -11,143 +24,195 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import random
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from flexarm_ros.cli.graph import GraphError, NodeGraph, claim_domain, graph_env
 from flexarm_ros.cli.paths import default_config_path
+from flexarm_ros.errors import ConfigError, FlexarmError
+from flexarm_ros.model.arm import read_ros_parameters
 
-__all__ = ["add_parser", "run"]
+__all__ = ["DemoError", "add_parser", "run"]
+
+NODES = ("plant_sim", "velocity_controller", "excitation", "frf_estimator", "tuner", "recorder")
 
 
-def add_parser(subparsers: Any) -> None:
+class DemoError(FlexarmError):
+    """A stage of the demo failed (the message says which and why)."""
+
+
+def add_parser(subparsers: Any) -> None:  # noqa: ANN401 - argparse's private type
     """Register ``flexarm demo``."""
     parser = subparsers.add_parser(
         "demo",
-        help="run the simulated demo (today: the ROM simulator node, publishing)",
+        help="run the simulated identification-and-tuning workflow in the node graph",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory")
-    parser.add_argument("--seconds", type=float, default=5.0, help="how long to listen [s]")
-    parser.add_argument("--config-dir", type=Path, default=None, help="config directory")
+    parser.add_argument("--config-dir", type=Path, default=None,
+                        help="directory with <node>.yaml and demo.yaml (default: the package's)")
+    parser.add_argument("--real-time", action="store_true",
+                        help="run plant_sim in real time instead of lock-step simulated time")
+    parser.add_argument("--positions", type=float, nargs="+", default=None, metavar="METRES",
+                        help="load positions to identify (default: demo.yaml's grid)")
     parser.set_defaults(func=run)
 
 
-def _isolated_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(101, 200) % 102))
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    return env
+class _Stages:
+    """Wall time per stage, printed as it goes."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.t0 = time.monotonic()
+        self._name: str | None = None
+        self._start = 0.0
+
+    def begin(self, name: str) -> None:
+        self.end()
+        self._name, self._start = name, time.monotonic()
+        print(f"[demo {self.elapsed():6.1f} s] == {name} ==", flush=True)
+
+    def end(self) -> None:
+        if self._name is not None:
+            self.seconds[self._name] = round(time.monotonic() - self._start, 2)
+            self._name = None
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def say(self, text: str) -> None:
+        print(f"[demo {self.elapsed():6.1f} s] {text}", flush=True)
+
+
+def _demo_settings(config_dir: Path) -> dict[str, Any]:
+    settings = read_ros_parameters(config_dir / "demo.yaml", "flexarm_demo")
+    if not isinstance(settings, dict):
+        msg = f"{config_dir / 'demo.yaml'} has no 'flexarm_demo' block."
+        raise ConfigError(msg)
+    return settings
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start plant_sim, excite it, listen, print and save a summary; returns the exit code."""
-    env = _isolated_env()
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    config = (args.config_dir / "plant_sim.yaml") if args.config_dir else default_config_path(
-        "plant_sim.yaml"
-    )
-    out: Path = args.out
+    """Run the demo; returns the exit code (0 on success)."""
+    config_dir = (args.config_dir or default_config_path("demo.yaml").parent).resolve()
+    out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] DDS domain {env['ROS_DOMAIN_ID']} (localhost only); config {config}")
-    log = (out / "plant_sim.log").open("w")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "flexarm_ros.nodes.plant_sim", "--ros-args", "--params-file", str(config)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
+    for name in (*NODES, "demo"):
+        if not (config_dir / f"{name}.yaml").is_file():
+            print(f"ERROR: {config_dir / (name + '.yaml')} is missing.", file=sys.stderr)
+            return 2
+    settings = _demo_settings(config_dir)
+    positions = [float(p) for p in (args.positions or settings.get("load_positions", []))]
+    if not positions:
+        print("ERROR: no load positions to identify (demo.yaml load_positions).", file=sys.stderr)
+        return 2
+    domain, lock = claim_domain()
+    env = graph_env(domain)
+    import os
+
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    graph = NodeGraph(config_dir=config_dir, log_dir=out / "logs", env=env,
+                      overrides=config_dir / "demo.yaml")
+    stages = _Stages()
+    stages.say(f"DDS domain {domain} (localhost only); config {config_dir}; output {out}")
+    orchestrator = None
+    code = 1
+    summary: dict[str, Any] = {}
     try:
-        return _listen(proc, args.seconds, out)
+        stages.begin("start nodes")
+        timing = "real_time" if args.real_time else "lock_step"
+        graph.start("plant_sim", "-p", f"timing_mode:={timing}",
+                    "-p", f"load_position:={positions[0]}")
+        graph.start("velocity_controller", "-r", "torque_offset:=excitation/signal")
+        graph.start("excitation")
+        graph.start("frf_estimator")
+        graph.start("tuner")
+        graph.start("recorder", "-p", f"output:={out / 'bag'}")
+        from flexarm_ros.cli._demo_ros import Orchestrator
+
+        orchestrator = Orchestrator(graph, stages)
+        orchestrator.wait_ready(timeout=float(settings.get("start_timeout", 60.0)))
+        summary = orchestrator.run_workflow(out, positions, settings)
+        stages.begin("stop nodes")
+        orchestrator.stop_recorder()
+        orchestrator.close()
+        orchestrator = None
+        codes = graph.stop_all(["recorder", "tuner", "excitation", "frf_estimator",
+                                "velocity_controller", "plant_sim"])
+        bad = {n: c for n, c in codes.items() if c not in (0, None)}
+        if bad:
+            stages.say(f"nodes that exited with an error code: {bad}")
+        stages.begin("analysis of the bag")
+        from flexarm_ros.cli.analyze_cmd import analyze_bag
+
+        analysis = analyze_bag(out / "bag", out / "report", config_dir=config_dir,
+                               progress=lambda text: stages.say(f"[analyze] {text}"))
+        stages.end()
+        summary.update(_validation_figures(analysis))
+        summary["report"] = str(out / "report" / "report.html")
+        summary["bag"] = str(out / "bag")
+        summary["stage_seconds"] = stages.seconds
+        summary["wall_seconds"] = round(stages.elapsed(), 2)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        _print_summary(summary)
+        code = 0
+    except KeyboardInterrupt:
+        stages.say("interrupted: stopping every node (the bag is kept)")
+        code = 130
+    except (GraphError, DemoError, FlexarmError) as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        code = 1
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
+        if orchestrator is not None:
             try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        log.close()
+                orchestrator.stop_recorder()
+            except Exception as err:  # noqa: BLE001 - best effort while shutting down
+                print(f"[demo] could not stop the recorder cleanly: {err}", file=sys.stderr)
+            orchestrator.close()
+        graph.stop_all(["recorder", "tuner", "excitation", "frf_estimator",
+                        "velocity_controller", "plant_sim"])
+        if code != 0 and (out / "bag").exists():
+            print(f"[demo] the bag recorded so far is in {out / 'bag'}", file=sys.stderr)
+        if lock is not None:
+            lock.close()
+    return code
 
 
-def _listen(proc: subprocess.Popen[bytes], seconds: float, out: Path) -> int:
-    import rclpy
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import Imu, JointState
+def _validation_figures(analysis: dict[str, Any]) -> dict[str, Any]:
+    figures: dict[str, Any] = {}
+    for exp in analysis.get("experiments", []):
+        kind = exp.get("type")
+        if kind in ("step_reference", "step_disturbance"):
+            key = "step" if kind == "step_reference" else "disturbance"
+            figures[key] = {k: exp.get(k) for k in
+                            ("e_rms", "e_pk_pk", "overshoot", "settling_time", "load_position")}
+    step = figures.get("step", {})
+    figures["e_rms"] = step.get("e_rms")
+    figures["e_pk_pk"] = step.get("e_pk_pk")
+    return figures
 
-    from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos
 
-    rclpy.init()
-    node = rclpy.create_node("flexarm_demo")
-    joints: list[tuple[float, float, float, float]] = []
-    accels: list[float] = []
-    node.create_subscription(
-        JointState,
-        "joint_states",
-        lambda m: joints.append(
-            (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.position[0], m.velocity[0], m.effort[0])
-        ),
-        qos_profile_sensor_data,
-    )
-    node.create_subscription(
-        Imu, "accel", lambda m: accels.append(m.linear_acceleration.y), qos_profile_sensor_data
-    )
-    pub = node.create_publisher(JointState, "torque_cmd", command_qos())
-    cmd = JointState()
-    cmd.name = [MOTOR_JOINT]
-    try:
-        deadline = time.monotonic() + 30.0
-        while not joints and time.monotonic() < deadline and proc.poll() is None:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        if not joints:
-            print("ERROR: plant_sim published nothing (see plant_sim.log).", file=sys.stderr)
-            return 1
-        print("[demo] plant_sim is publishing; driving a 0.5 N m torque pulse train...")
-        start = time.monotonic()
-        n0 = len(joints)
-        next_print = start
-        while time.monotonic() - start < seconds and proc.poll() is None:
-            t = time.monotonic() - start
-            cmd.effort = [0.5 if math.sin(2.0 * math.pi * 1.0 * t) >= 0.0 else -0.5]
-            cmd.header.stamp = node.get_clock().now().to_msg()
-            pub.publish(cmd)
-            rclpy.spin_once(node, timeout_sec=0.002)
-            if time.monotonic() >= next_print:
-                _, pos, vel, eff = joints[-1]
-                acc = accels[-1] if accels else float("nan")
-                print(
-                    f"[demo] t={t:5.2f} s  samples={len(joints) - n0:6d}  angle={pos:+.4f} rad  "
-                    f"velocity={vel:+.4f} rad/s  torque={eff:+.2f} N m  accel={acc:+.3f} m/s^2"
-                )
-                next_print += 1.0
-        elapsed = time.monotonic() - start
-        received = len(joints) - n0
-        stamps = [j[0] for j in joints[n0:]]
-        summary = {
-            "samples_received": received,
-            "receive_rate_hz": received / elapsed if elapsed > 0 else 0.0,
-            "simulated_seconds": (stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0,
-            "wall_seconds": elapsed,
-            "accel_samples": len(accels),
-            "max_abs_velocity": max(abs(j[2]) for j in joints),
-            "max_abs_accel": max((abs(a) for a in accels), default=0.0),
-        }
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(
-        f"[demo] received {summary['samples_received']} joint_states "
-        f"({summary['receive_rate_hz']:.0f} /s) and {summary['accel_samples']} accel samples; "
-        f"peak velocity {summary['max_abs_velocity']:.3f} rad/s, "
-        f"peak accel {summary['max_abs_accel']:.3f} m/s^2"
-    )
-    print(f"[demo] summary written to {out / 'summary.json'}")
-    return 0
+def _fmt(value: Any, spec: str) -> str:  # noqa: ANN401
+    if isinstance(value, (int, float)) and math.isfinite(value):
+        return format(value, spec)
+    return "n/a"
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    print("")
+    print("=== flexarm demo summary ===")
+    print(f"gains: kp = {_fmt(s.get('kp'), '.6g')} N m s/rad, ki = {_fmt(s.get('ki'), '.6g')} N m/rad"
+          f" (feasible: {s.get('feasible')})")
+    for mm, ms in zip(s.get("load_positions_mm", []), s.get("ms", [])):
+        print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')}")
+    for key, label in (("step", "velocity step"), ("disturbance", "input-disturbance step")):
+        f = s.get(key) or {}
+        print(f"{label}: overshoot {_fmt(f.get('overshoot'), '.3g')} %, settling time "
+              f"{_fmt(f.get('settling_time'), '.3g')} s, e_rms {_fmt(f.get('e_rms'), '.3g')}, "
+              f"e_pk-pk {_fmt(f.get('e_pk_pk'), '.3g')}")
+    print("stage wall times: " + ", ".join(f"{k} {v:.1f} s" for k, v in s["stage_seconds"].items()))
+    print(f"total wall time: {s['wall_seconds']:.1f} s")
+    print(f"report: {s['report']}")

@@ -1,0 +1,49 @@
+# Per-node overrides used by `flexarm demo` (passed as a second --params-file after each node's
+# own config/<node>.yaml), and the demo's own settings (block flexarm_demo).
+# SI units: m, rad, s, N m; Hz only where a name says so.
+plant_sim:
+  ros__parameters:
+    timing_mode: lock_step          # the demo's default; `flexarm demo --real-time` overrides
+    realism:
+      encoder_bits: 20              # the paper's encoder
+      velocity_noise_std: 0.002     # [rad/s] white noise on the velocity measurement
+      accel_noise_std: 0.05         # [m/s^2] white noise on the accelerometer
+      seed: 1
+velocity_controller:
+  ros__parameters:
+    reliable_sensors: true          # lock-step: every sample must reach the controller
+    additive_input:
+      synchronous: true             # the excitation of sample k is applied at sample k
+      timeout: 2.0                  # [s] wall time
+    watchdog:
+      timeout: 2.0                  # [s] wall time; lock-step stalls are not sensor loss
+    stability:
+      model: family                 # reject gains that destabilise any ROM of the family
+excitation:
+  ros__parameters:
+    band_hz: [2.0, 1000.0]          # [Hz] first arm mode ~45 Hz, second ~265 Hz, coupling 420 Hz
+    period_samples: 2500            # 0.5 s period, 2 Hz line spacing at 5 kHz
+    spacing: linear
+    line_step: 1
+    phases: crest_factor
+    rms: 0.5                        # [N m]
+    periods: 4                      # averaged periods M
+    transient_periods: 2
+frf_estimator:
+  ros__parameters:
+    reliable_inputs: true
+tuner:
+  ros__parameters:
+    constraints: ["S:1.4"]          # Ms = ||S||_inf < 1.4 on every measured plant (eq. 48)
+recorder:
+  ros__parameters:
+    storage: mcap
+flexarm_demo:
+  ros__parameters:
+    load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)
+    start_timeout: 90.0             # [s] wall time for the nodes to come up
+    identification_timeout: 600.0   # [s] wall time per load position
+    settle_time: 0.3                # [s] sim time before each validation step
+    step_amplitude: 10.0            # [rad/s] velocity step
+    step_duration: 0.6              # [s] sim time recorded after each step
+    disturbance_amplitude: 1.0      # [N m] input-disturbance step (7 % of the 14.4 N m peak)

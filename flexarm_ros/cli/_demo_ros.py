@@ -1,0 +1,253 @@
+"""The ROS side of ``flexarm demo``: an in-process rclpy node that drives the graph.
+
+It talks to the nodes only through their ROS interfaces: parameters (``AsyncParameterClient``),
+std_srvs/Trigger services and the JSON status topics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from flexarm_ros.cli.demo_cmd import DemoError
+from flexarm_ros.cli.graph import NodeGraph
+
+__all__ = ["Orchestrator"]
+
+_STATUS = {
+    "plant_sim": "/plant_sim/status",
+    "excitation": "/excitation/status",
+    "frf_estimator": "/frf_estimator/status",
+    "recorder": "/recorder/status",
+}
+
+
+class Orchestrator:
+    """Drive the demo's node graph over ROS interfaces."""
+
+    def __init__(self, graph: NodeGraph, stages: Any) -> None:  # noqa: ANN401
+        self.graph = graph
+        self.stages = stages
+        rclpy.init()
+        self.node = Node("flexarm_demo")
+        self.status: dict[str, dict[str, Any]] = {}
+        self.tuner_result: dict[str, Any] | None = None
+        for name, topic in _STATUS.items():
+            self.node.create_subscription(
+                String, topic, lambda msg, n=name: self._on_status(n, msg), 10
+            )
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(String, "/tuner/result", self._on_tuner_result, latched)
+        self.params = {
+            name: AsyncParameterClient(self.node, name)
+            for name in ("plant_sim", "velocity_controller", "frf_estimator", "tuner", "excitation")
+        }
+        self.services = {
+            key: self.node.create_client(Trigger, key)
+            for key in ("/excitation/start", "/excitation/stop", "/frf_estimator/reset",
+                        "/tuner/tune", "/recorder/stop")
+        }
+
+    # ----------------------------------------------------------------- plumbing
+    def _on_status(self, name: str, msg: String) -> None:
+        try:
+            self.status[name] = json.loads(msg.data)
+        except json.JSONDecodeError:
+            pass
+
+    def _on_tuner_result(self, msg: String) -> None:
+        try:
+            self.tuner_result = json.loads(msg.data)
+        except json.JSONDecodeError:
+            pass
+
+    def spin(self, seconds: float = 0.05) -> None:
+        rclpy.spin_once(self.node, timeout_sec=seconds)
+
+    def wait(self, predicate, timeout: float, what: str) -> None:  # noqa: ANN001
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                msg = f"Timed out after {timeout:.0f} s waiting for {what}."
+                raise DemoError(msg)
+            self.graph.check()
+            self.spin()
+
+    def _future(self, future, timeout: float, what: str) -> Any:  # noqa: ANN001, ANN401
+        self.wait(future.done, timeout, what)
+        return future.result()
+
+    def trigger(self, service: str, timeout: float = 60.0) -> Trigger.Response:
+        client = self.services[service]
+        self.wait(lambda: client.service_is_ready(), 30.0, f"service {service}")
+        response = self._future(client.call_async(Trigger.Request()), timeout, f"{service} to answer")
+        return response
+
+    def set_params(self, node: str, values: dict[str, Any], *, atomic: bool = False) -> None:
+        client = self.params[node]
+        self.wait(client.services_are_ready, 30.0, f"the parameter services of {node}")
+        params = [Parameter(k, value=v) for k, v in values.items()]
+        call = client.set_parameters_atomically if atomic else client.set_parameters
+        response = self._future(call(params), 30.0, f"{node} to set {sorted(values)}")
+        results = [response.result] if atomic else list(response.results)
+        for res in results:
+            if not res.successful:
+                msg = f"{node} rejected {values!r}: {res.reason}"
+                raise DemoError(msg)
+
+    def get_params(self, node: str, names: list[str]) -> dict[str, Any]:
+        client = self.params[node]
+        self.wait(client.services_are_ready, 30.0, f"the parameter services of {node}")
+        response = self._future(client.get_parameters(names), 30.0, f"{node}'s parameters")
+        return {n: Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value
+                for n, v in zip(names, response.values)}
+
+    def sim_time(self) -> float:
+        return float(self.status.get("plant_sim", {}).get("time", 0.0))
+
+    def wait_sim_time(self, t: float, timeout: float) -> None:
+        self.wait(lambda: self.sim_time() >= t, timeout, f"simulated time {t:.3f} s")
+
+    # ------------------------------------------------------------------ stages
+    def wait_ready(self, timeout: float) -> None:
+        self.wait(lambda: all(k in self.status for k in ("plant_sim", "excitation",
+                                                         "frf_estimator")),
+                  timeout, "the nodes to report their status")
+        for service in self.services:
+            client = self.services[service]
+            self.wait(lambda c=client: c.service_is_ready(), timeout, f"service {service}")
+        self.wait(lambda: self.sim_time() > 0.0, timeout, "the simulation to run")
+        self.stages.say("all nodes are up; the simulation runs")
+
+    def identify(self, out: Path, position: float, timeout: float) -> Path:
+        mm = round(position * 1000.0, 3)
+        frf_file = out / "frf" / f"frf_{mm:g}mm.npz"
+        frf_file.parent.mkdir(parents=True, exist_ok=True)
+        self.set_params("plant_sim", {"load_position": float(position)})
+        self.set_params("frf_estimator", {"output_file": str(frf_file),
+                                          "load_position": float(position)})
+        response = self.trigger("/frf_estimator/reset")
+        if not response.success:
+            raise DemoError(f"frf_estimator/reset failed: {response.message}")
+        response = self.trigger("/excitation/start", timeout=120.0)
+        if not response.success:
+            raise DemoError(f"excitation/start failed: {response.message}")
+        self.stages.say(f"{mm:g} mm: multisine started ({response.message})")
+        last = -1.0
+        deadline = time.monotonic() + timeout
+        while True:
+            self.graph.check()
+            self.spin(0.1)
+            st = self.status.get("frf_estimator", {})
+            if st.get("state") == "failed":
+                raise DemoError(f"frf_estimator failed at {mm:g} mm: {st.get('error')}")
+            if st.get("saved") and Path(str(st.get("saved"))) == frf_file and frf_file.is_file():
+                break
+            exc = self.status.get("excitation", {})
+            done = exc.get("period_index")
+            if isinstance(done, (int, float)) and done != last:
+                last = done
+                self.stages.say(
+                    f"{mm:g} mm: period {int(done)}/{exc.get('periods_total')} "
+                    f"(sim time {self.sim_time():.2f} s; FRF periods averaged "
+                    f"{st.get('periods_averaged', 0)})"
+                )
+            if time.monotonic() > deadline:
+                raise DemoError(f"Identification at {mm:g} mm did not finish in {timeout:.0f} s.")
+        self.stages.say(f"{mm:g} mm: FRF saved to {frf_file}")
+        return frf_file
+
+    def tune(self, frf_files: list[Path]) -> dict[str, Any]:
+        self.set_params("tuner", {"plants.frf_files": [str(f) for f in frf_files]})
+        self.tuner_result = None
+        response = self.trigger("/tuner/tune", timeout=300.0)
+        self.stages.say(f"tuner: {response.message}")
+        if not response.success:
+            raise DemoError(f"tuner/tune failed: {response.message}")
+        gains = self.get_params("velocity_controller", ["gains.p", "gains.i"])
+        self.wait(lambda: self.tuner_result is not None, 10.0, "the tuner's result topic")
+        result = dict(self.tuner_result or {})
+        result["controller_gains"] = gains
+        return result
+
+    def validate(self, position: float, settings: dict[str, Any]) -> dict[str, Any]:
+        self.set_params("plant_sim", {"load_position": float(position)})
+        settle = float(settings.get("settle_time", 0.3))
+        step_amplitude = float(settings.get("step_amplitude", 10.0))
+        step_duration = float(settings.get("step_duration", 0.6))
+        dist_amplitude = float(settings.get("disturbance_amplitude", 1.0))
+        t_step = self.sim_time() + settle
+        self.set_params("velocity_controller", {"reference.profile": "step",
+                                                "reference.step_time": t_step,
+                                                "reference.amplitude": step_amplitude})
+        self.stages.say(f"velocity step of {step_amplitude:g} rad/s at sim time {t_step:.3f} s")
+        self.wait_sim_time(t_step + step_duration, 600.0)
+        t_dist = self.sim_time() + settle
+        self.set_params("velocity_controller", {"disturbance.profile": "step",
+                                                "disturbance.step_time": t_dist,
+                                                "disturbance.amplitude": dist_amplitude})
+        self.stages.say(f"input-disturbance step of {dist_amplitude:g} N m at sim time {t_dist:.3f} s")
+        self.wait_sim_time(t_dist + step_duration, 600.0)
+        self.set_params("velocity_controller", {"disturbance.profile": "none"})
+        return {"step_time": t_step, "disturbance_time": t_dist, "load_position": position}
+
+    def run_workflow(self, out: Path, positions: list[float], settings: dict[str, Any]) -> dict[str, Any]:
+        self.stages.begin("identification")
+        files = [self.identify(out, p, float(settings.get("identification_timeout", 600.0)))
+                 for p in positions]
+        self.stages.begin("tuning")
+        result = self.tune(files)
+        kp, ki = result["controller_gains"]["gains.p"], result["controller_gains"]["gains.i"]
+        self.stages.say(f"controller now runs kp = {kp:.6g}, ki = {ki:.6g}")
+        ms = _ms_per_plant(result, len(positions))
+        worst = positions[int(_argmax(ms))] if ms and all(math.isfinite(m) for m in ms) else max(positions)
+        self.stages.begin("validation")
+        validation = self.validate(worst, settings)
+        return {
+            "kp": kp,
+            "ki": ki,
+            "feasible": bool(result.get("feasible", True)),
+            "ms": ms,
+            "load_positions_mm": [round(p * 1000.0, 3) for p in positions],
+            "worst_case_position_mm": round(worst * 1000.0, 3),
+            "validation": validation,
+            "frf_files": [str(f) for f in files],
+            "tuning": {k: result.get(k) for k in ("binding_plant", "binding_frequency",
+                                                   "criterion", "constraints") if k in result},
+        }
+
+    def stop_recorder(self) -> None:
+        if self.services["/recorder/stop"].service_is_ready():
+            self.trigger("/recorder/stop", timeout=30.0)
+
+    def close(self) -> None:
+        try:
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+
+
+def _argmax(values: list[float]) -> int:
+    return max(range(len(values)), key=lambda i: values[i])
+
+
+def _ms_per_plant(result: dict[str, Any], count: int) -> list[float]:
+    """Peak |S| per plant from the tuner's verification (key names tolerant)."""
+    for key in ("ms", "norms", "per_plant_norms"):
+        value = result.get(key)
+        if isinstance(value, list) and len(value) == count:
+            return [float(v) if v is not None else math.nan for v in value]
+    return [math.nan] * count
