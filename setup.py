@@ -9,8 +9,11 @@ package_name = "flexarm_ros"
 # One executable per node: node name = executable name = module name (demo_nodes_py layout).
 NODES = [
     "drive_bridge",
+    "excitation",
+    "frf_estimator",
     "plant_sim",
     "recorder",
+    "velocity_controller",
 ]
 
 setup(
