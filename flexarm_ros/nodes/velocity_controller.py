@@ -1,0 +1,750 @@
+"""ROS 2 node ``velocity_controller``: the PI x notch x low-pass velocity loop of eq. (47).
+
+A thin adapter around :class:`flexarm_ros.control.VelocityController`: every encoder sample is
+turned into one :meth:`~flexarm_ros.control.VelocityController.update` call, parameters into a
+validated :class:`~flexarm_ros.control.ControllerDesign`. With ``plant_sim`` in lock-step the
+node reproduces :func:`flexarm_ros.control.simulate_closed_loop` sample for sample (same
+timing: the command for sample k is computed from ``joint_states`` k and stamped with it).
+
+Topics (all relative, SI units)
+-------------------------------
+``joint_states`` (sensor_msgs/JointState, subscribed)
+    velocity[0] = motor velocity [rad/s] (the feedback); ``header.stamp`` = time of the sample.
+    Best-effort subscription (connects to reliable and best-effort publishers), or reliable
+    with ``reliable_sensors`` (for lock-step: a best-effort reader may drop a sample under CPU
+    load, and the simulator then waits ``lock_step.timeout`` for a command that never comes).
+``velocity_setpoint`` (std_msgs/Float64, subscribed; reliable ``command_qos()``)
+    Velocity set-point [rad/s], the latest value is used from the next sample on (used when
+    ``reference.profile`` is ``"topic"``). Unstamped on purpose: a set-point is a level held
+    until changed; sample-exact references come from the built-in profile (below).
+``torque_offset`` (sensor_msgs/JointState, subscribed; reliable ``command_qos()``)
+    Additive torque at the controller output (excitation / input disturbance, sec. 3.8):
+    effort[0] [N m]; ``header.stamp`` = stamp of the sample it belongs to (the ``joint_states``
+    stamp). Remap it onto ``excitation/signal`` for closed-loop excitation. Matching of the
+    value used at sample k (parameter ``additive_input.synchronous``):
+
+    * ``false``: the latest value received before ``joint_states`` k is applied (held; stamps
+      ignored);
+    * ``true``: the value *stamped* with sample k's stamp is applied. Values may arrive before
+      or after the sample (they are buffered by stamp); when the topic has a publisher and the
+      value has not arrived, the computation of sample k waits for it for at most
+      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. In lock-step
+      (the plant waits for the command) the offset stamped k is therefore applied at sample k
+      exactly. Values stamped before the current sample are dropped (counted stale).
+
+``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``)
+    name ``[motor_joint]``, effort[0] = ``u[k] + d[k]`` [N m] (controller output after its
+    clamp plus the additive torque, which bypasses the clamp and the anti-windup, as in
+    :func:`~flexarm_ros.control.simulate_closed_loop`); ``header.stamp`` = the stamp of the
+    ``joint_states`` sample it answers. Watchdog zeros repeat the stamp of the last sample
+    received: a real-time drive applies them, a lock-step simulator (waiting for the command
+    of a newer sample) ignores them as stale, so a stalled simulator is never advanced by them.
+``~/state`` (sensor_msgs/JointState, published; reliable keep-last 1000)
+    A labelled per-sample record for bags: ``header.stamp`` = the sample's stamp, ``name`` =
+    :data:`STATE_FIELDS`, ``position[i]`` = the value of field i (velocity, effort empty):
+    ``reference`` r [rad/s], ``feedback`` y_m [rad/s], ``error`` e = r - y_m [rad/s],
+    ``output`` u (clamped) [N m], ``unsaturated_output`` [N m], ``additive_torque`` d [N m],
+    ``command`` u + d [N m], ``integral_term`` [N m], ``saturated`` (1/0), ``held`` (1/0),
+    ``kp`` [N m s/rad], ``ki`` [N m/rad] (the gains in force at that sample). Every
+    ``state.publish_every``-th sample (0 = off) and once at each watchdog trip (that record:
+    stamp = the last sample's, reference/feedback/error NaN, outputs 0, ``held`` 1).
+``~/status`` (std_msgs/String, published at 2 Hz wall time): JSON counters (samples,
+    watchdog trips, held flag, additive misses/stale values, rejected samples/set-points).
+
+Timing
+------
+Event-driven (``timer_rate`` 0, the default and the only mode for lock-step): one controller
+update per ``joint_states`` message. ``timer_rate`` > 0 [Hz]: a timer on the node's clock (ROS
+time; sim time with ``use_sim_time``) updates with the latest sample, stamped with that sample
+(additive input: the latest value). The controller's sample time is ``1/sample_rate`` in both.
+
+Reference (parameter ``reference.profile``): ``"topic"`` (default) uses the latest
+``velocity_setpoint``; ``"step"`` is a built-in, sample-aligned test signal (used by the lock-step
+tests and the demo's validation): ``r[k] = reference.amplitude`` for samples stamped at or after
+``reference.step_time`` (integer nanoseconds: ``stamp >= round(step_time * 1e9)``), 0 before,
+i.e. the reference of :func:`~flexarm_ros.control.simulate_step_reference`.
+Input disturbance (parameter ``disturbance.profile``): ``"none"`` (default) or ``"step"``, a
+built-in, sample-aligned step of ``disturbance.amplitude`` [N m] added to the additive torque d
+for samples stamped at or after ``disturbance.step_time`` (the input-disturbance test of
+sec. 3.7-3.8; recorded in ``~/state`` as part of ``additive_torque``).
+
+Watchdog: when no encoder sample has arrived for ``watchdog.timeout`` s of wall time since the
+last sample was received or answered (armed by the first sample; 0 = off; not while a sample
+waits for its synchronous additive input, which has its own timeout), the controller is held
+(its state frozen, integrator included), zero torque is published (then again every check
+period ``timeout/10`` while tripped), and ``held`` = 1 is reported on ``~/state``, in
+``~/status`` and in the log. The next sample releases it: the controller resumes from the
+frozen state, as if the held interval were cut out. In lock-step, wall-time stalls of the
+simulator longer than the timeout trip it too; that is harmless (nothing is lost).
+
+Parameters
+----------
+Named like ros2_controllers' ``pid_controller`` where the meaning is the same. All live except
+``sample_rate``, ``timer_rate`` and ``stability.*``. Every change is validated by building the
+candidate :class:`~flexarm_ros.control.ControllerDesign` from the current values overlaid with
+the request (a :class:`~flexarm_ros.errors.ControlError` becomes the rejection reason) and, if a
+model is configured, by the closed-loop poles of the discrete loop on every model plant
+(unstable -> rejected with the pole radius and the plant). Accepted design changes are applied
+with :meth:`~flexarm_ros.control.VelocityController.set_design` (bumpless), all parameters of
+one request together, i.e. P and I set atomically take effect on the same sample (the
+parameter services run in the node's executor, between two samples). Integers are accepted for
+floating-point parameters (pre-set callback). The stability check costs a few ms per model
+plant (eigenvalues of the 30-state loop), during which no sample is processed.
+
+See :meth:`VelocityControllerNode._declare_parameters` for the list.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+
+from flexarm_ros.cli.paths import default_config_path
+from flexarm_ros.control.closed_loop import MARGINAL_TOLERANCE, closed_loop_poles
+from flexarm_ros.control.velocity_controller import (
+    ANTIWINDUP_STRATEGIES,
+    DEFAULT_LOWPASS_FREQUENCY,
+    DEFAULT_NOTCH_FREQUENCY,
+    DEFAULT_NOTCH_POLE_DAMPING,
+    DEFAULT_NOTCH_ZERO_DAMPING,
+    ControllerDesign,
+    VelocityController,
+)
+from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
+from flexarm_ros.model.arm import load_arm_parameters, read_ros_parameters
+from flexarm_ros.model.family import build_family
+from flexarm_ros.model.plant import Plant, load_plant
+from flexarm_ros.model.rom import ActuatorModel
+from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, sensor_qos, stamp_to_ns
+from flexarm_ros.sim.discrete import DiscretePlant
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+__all__ = [
+    "DESIGN_PARAMETERS",
+    "DISTURBANCE_PROFILES",
+    "REFERENCE_PROFILES",
+    "STATE_FIELDS",
+    "VelocityControllerNode",
+    "design_from_parameters",
+    "main",
+]
+
+#: Labels of ``~/state`` (``name``), in the order of ``position``.
+STATE_FIELDS = (
+    "reference",
+    "feedback",
+    "error",
+    "output",
+    "unsaturated_output",
+    "additive_torque",
+    "command",
+    "integral_term",
+    "saturated",
+    "held",
+    "kp",
+    "ki",
+)
+#: Built-in reference signals (parameter ``reference.profile``).
+REFERENCE_PROFILES = ("topic", "step")
+#: Built-in input-disturbance signals (parameter ``disturbance.profile``).
+DISTURBANCE_PROFILES = ("none", "step")
+#: ROS parameter -> ControllerDesign field (filter frequency 0 = filter off).
+DESIGN_PARAMETERS: Mapping[str, str] = {
+    "gains.p": "kp",
+    "gains.i": "ki",
+    "gains.u_clamp_max": "u_clamp_max",
+    "gains.u_clamp_min": "u_clamp_min",
+    "gains.antiwindup_strategy": "antiwindup_strategy",
+    "gains.tracking_time_constant": "tracking_time_constant",
+    "notch.frequency": "notch_frequency",
+    "notch.zero_damping": "notch_zero_damping",
+    "notch.pole_damping": "notch_pole_damping",
+    "lowpass.frequency": "lowpass_frequency",
+}
+_OPTIONAL_FREQUENCIES = ("notch_frequency", "lowpass_frequency")
+#: Live parameters validated by VelocityControllerNode._option_reason.
+_OPTIONS = ("watchdog.timeout", "additive_input.timeout", "reference.profile",
+            "reference.step_time", "reference.amplitude", "disturbance.profile",
+            "disturbance.step_time", "disturbance.amplitude", "state.publish_every")
+_MAX_BUFFERED_OFFSETS = 10_000
+
+
+def design_from_parameters(values: Mapping[str, Any], sample_rate: float) -> ControllerDesign:
+    """Build the controller design from ROS parameter values (see :data:`DESIGN_PARAMETERS`).
+
+    Parameters
+    ----------
+    values : mapping
+        Parameter name -> value for every key of :data:`DESIGN_PARAMETERS`; a filter frequency
+        of exactly 0 disables that filter.
+    sample_rate : float
+        Loop rate [Hz]; the design's sample time is ``1/sample_rate``.
+
+    Raises
+    ------
+    ControlError
+        If a value is invalid (the message of :class:`ControllerDesign`'s validation).
+    """
+    fields: dict[str, Any] = {}
+    for name, field in DESIGN_PARAMETERS.items():
+        value = values[name]
+        if field in _OPTIONAL_FREQUENCIES and isinstance(value, float) and value == 0.0:
+            value = None
+        fields[field] = value
+    return ControllerDesign(dt=1.0 / sample_rate, **fields)
+
+
+def _velocity_path(plant: Plant) -> Plant:
+    """Return the SISO path torque -> motor_velocity without states that nothing reads.
+
+    A state whose column is zero in both A and C (e.g. the rigid-body angle seen from the
+    velocity output) is unobservable and decoupled; removing it leaves the transfer function
+    unchanged exactly. (Python-control's ``minreal`` misses this integrator on some members.)
+    """
+    siso = plant.select(outputs=["motor_velocity"], inputs=["torque"])
+    keep = [j for j in range(siso.n_states) if np.any(siso.A[:, j]) or np.any(siso.C[:, j])]
+    return Plant(
+        siso.A[np.ix_(keep, keep)],
+        siso.B[keep],
+        siso.C[:, keep],
+        siso.D,
+        input_names=siso.input_names,
+        output_names=siso.output_names,
+        state_names=tuple(siso.state_names[j] for j in keep),
+        metadata=dict(siso.metadata),
+    )
+
+
+class VelocityControllerNode(Node):
+    """Thin ROS adapter around :class:`flexarm_ros.control.VelocityController`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("velocity_controller", **kwargs)
+        self._declare_parameters()
+        self.sample_rate = float(self._param("sample_rate"))
+        try:
+            design = design_from_parameters(self._design_values(), self.sample_rate)
+        except ControlError as err:
+            msg = f"Invalid controller parameters: {err}"
+            raise ConfigError(msg) from err
+        self._models = self._load_models(design.dt)
+        reason = self._stability_reason(design)
+        if reason is not None:
+            raise ConfigError(reason)
+        for name in _OPTIONS:
+            reason = self._option_reason(name, self._param(name))
+            if reason is not None:
+                raise ConfigError(reason)
+        self.controller = VelocityController(design)
+        self._read_options()
+        self._init_state()
+        self._init_interfaces()
+        mode = "event-driven" if self.event_driven else f"timer {self._param('timer_rate'):g} Hz"
+        models = f"{len(self._models)} model plant(s)" if self._models else "no model"
+        self.get_logger().info(
+            f"velocity_controller: {mode}, sample rate {self.sample_rate:g} Hz, "
+            f"kp {design.kp!r}, ki {design.ki!r}, stability check against {models}"
+        )
+
+    def _init_state(self) -> None:
+        """Set the counters and the per-sample state."""
+        self.samples = 0
+        self.rejected_samples = 0
+        self.rejected_setpoints = 0
+        self.additive_misses = 0
+        self.additive_stale = 0
+        self.rejected_offsets = 0
+        self.watchdog_trips = 0
+        self._setpoint = 0.0
+        self._offset_latest = 0.0
+        self._offsets: dict[int, float] = {}
+        self._last_done_ns = -1
+        self._pending: tuple[Time, int, float, float] | None = None  # stamp, ns, y, wall t
+        self._latest: tuple[Time, int, float] | None = None  # timer mode: stamp, ns, y
+        self._last_sample_wall: float | None = None
+        self._last_stamp = Time()  # stamp of the last sample received
+        self._tripped = False
+        self._tripped_at = 0.0
+        self._state_counter = 0
+
+    def _init_interfaces(self) -> None:
+        """Create the publishers, subscriptions, parameter callbacks and timers."""
+        self._cmd = JointState()
+        self._cmd.name = [MOTOR_JOINT]
+        self._state = JointState()
+        self._state.name = list(STATE_FIELDS)
+        self._pub_cmd = self.create_publisher(JointState, "torque_cmd", command_qos())
+        state_qos = QoSProfile(  # deep: a recorder may lag a few 100 ms behind a 5 kHz loop
+            history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
+        )
+        self._pub_state = self.create_publisher(JointState, "~/state", state_qos)
+        self._pub_status = self.create_publisher(String, "~/status", 10)
+        self.create_subscription(
+            JointState, "joint_states", self._on_joint_states,
+            sensor_qos(bool(self._param("reliable_sensors"))),
+        )
+        self.create_subscription(Float64, "velocity_setpoint", self._on_setpoint, command_qos())
+        offset_sub = self.create_subscription(
+            JointState, "torque_offset", self._on_offset, command_qos()
+        )
+        # The resolved (remapped) name: count_publishers() does not apply remap rules.
+        self._offset_topic = offset_sub.topic_name
+
+        self.add_pre_set_parameters_callback(self._pre_set_parameters)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
+
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # wall time, also under sim time
+        self._watchdog_timer = self.create_timer(
+            self._watchdog_period(), self._watchdog_check, clock=steady
+        )
+        self._wait_timer = self.create_timer(
+            self._wait_period(), self._check_pending, clock=steady
+        )
+        self.create_timer(0.5, self._publish_status, clock=steady)
+        timer_rate = float(self._param("timer_rate"))
+        self.event_driven = timer_rate == 0.0
+        if not self.event_driven:
+            self.create_timer(1.0 / timer_rate, self._on_timer)  # the node's (ROS) clock
+
+    # ------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> None:
+        """Declare every parameter (SI units; frequencies in rad/s unless named ``_rate``)."""
+        declare(self, "sample_rate", 5000.0,
+                "Loop rate [Hz]; controller sample time 1/sample_rate.",
+                read_only=True, low=1.0, high=1e6)
+        declare(self, "reliable_sensors", False,
+                "Subscribe joint_states reliably (lock-step); best effort otherwise.",
+                read_only=True)
+        declare(self, "timer_rate", 0.0,
+                "Own update timer [Hz] on the node's clock; 0 = event-driven on joint_states.",
+                read_only=True, low=0.0, high=1e6)
+        declare(self, "gains.p", 0.15, "Proportional gain kp [N m s/rad], >= 0.")
+        declare(self, "gains.i", 0.3, "Integral gain ki [N m/rad], >= 0.")
+        declare(self, "gains.u_clamp_max", math.inf,
+                "Upper clamp of the controller output [N m] (.inf = none).")
+        declare(self, "gains.u_clamp_min", -math.inf,
+                "Lower clamp of the controller output [N m] (-.inf = none).")
+        declare(self, "gains.antiwindup_strategy", "none",
+                f"Anti-windup: one of {', '.join(ANTIWINDUP_STRATEGIES)}.")
+        declare(self, "gains.tracking_time_constant", 0.0,
+                "Back-calculation tracking time constant Tt [s]; 0 = max(kp/ki, 10 T).")
+        declare(self, "notch.frequency", DEFAULT_NOTCH_FREQUENCY,
+                "Notch centre frequency [rad/s], below 0.9 pi sample_rate; 0 = no notch.")
+        declare(self, "notch.zero_damping", DEFAULT_NOTCH_ZERO_DAMPING,
+                "Notch zero damping, 0 <= zeta_z < notch.pole_damping (depth zeta_z/zeta_p).")
+        declare(self, "notch.pole_damping", DEFAULT_NOTCH_POLE_DAMPING,
+                "Notch pole damping zeta_p > 0 (width 2 zeta_p omega_n).")
+        declare(self, "lowpass.frequency", DEFAULT_LOWPASS_FREQUENCY,
+                "Butterworth low-pass frequency [rad/s], below 0.9 pi sample_rate; 0 = none.")
+        declare(self, "stability.model", "",
+                "Model for the stability check of gain changes: '' = none, 'family' = the "
+                "analytical ROM family (installed config/arm.yaml, model block of "
+                "config/plant_sim.yaml, every grid position), else an NPZ plant file.",
+                read_only=True)
+        declare(self, "stability.margin", 0.0,
+                "Required margin: every loop pole |z| < 1 - margin, in [0, 1).", read_only=True,
+                low=0.0, high=0.999999)
+        declare(self, "watchdog.timeout", 0.1,
+                "Wall time without encoder samples before zero torque is commanded [s]; 0 = off.")
+        declare(self, "additive_input.synchronous", False,
+                "Apply the torque_offset stamped with each sample (true) or the latest (false).")
+        declare(self, "additive_input.timeout", 0.1,
+                "Synchronous mode: wall time to wait for a sample's torque_offset [s], > 0.")
+        declare(self, "reference.profile", "topic",
+                "Reference: 'topic' (velocity_setpoint) or 'step' (built-in test signal).")
+        declare(self, "reference.step_time", 0.0,
+                "Step profile: samples stamped at or after this time get the step [s].")
+        declare(self, "reference.amplitude", 0.0, "Step profile: step height [rad/s].")
+        declare(self, "disturbance.profile", "none",
+                "Built-in input disturbance: 'none' or 'step' (added to the additive torque).")
+        declare(self, "disturbance.step_time", 0.0,
+                "Disturbance step: samples stamped at or after this time get it [s].")
+        declare(self, "disturbance.amplitude", 0.0, "Disturbance step: height [N m].")
+        declare(self, "state.publish_every", 1,
+                "Publish ~/state every N-th sample; 0 = never.", low=0, high=1_000_000)
+
+    def _param(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _design_values(self, overlay: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        values = {name: self._param(name) for name in DESIGN_PARAMETERS}
+        if overlay:
+            values.update({k: v for k, v in overlay.items() if k in values})
+        return values
+
+    def _read_options(self) -> None:
+        self.watchdog_timeout = float(self._param("watchdog.timeout"))
+        self.synchronous = bool(self._param("additive_input.synchronous"))
+        self.additive_timeout = float(self._param("additive_input.timeout"))
+        self.profile = str(self._param("reference.profile"))
+        self._step_ns = round(float(self._param("reference.step_time")) * 1e9)
+        self._amplitude = float(self._param("reference.amplitude"))
+        self.disturbance_profile = str(self._param("disturbance.profile"))
+        self._dist_ns = round(float(self._param("disturbance.step_time")) * 1e9)
+        self._dist_amplitude = float(self._param("disturbance.amplitude"))
+        self.publish_every = int(self._param("state.publish_every"))
+
+    def _load_models(self, dt: float) -> list[tuple[str, DiscretePlant]]:
+        """Return the model plants of the stability check, discretised at the loop rate."""
+        spec = str(self._param("stability.model"))
+        if not spec:
+            return []
+        plants: list[tuple[str, Plant]] = []
+        if spec == "family":
+            cfg = read_ros_parameters(default_config_path("plant_sim.yaml"), "plant_sim")
+            model = cfg.get("model", {})
+            try:
+                arm_file = str(model.get("arm_file") or default_config_path("arm.yaml"))
+                family = build_family(
+                    load_arm_parameters(arm_file),
+                    tuple(float(p) for p in model["positions"]),
+                    n_modes=int(model["n_modes"]),
+                    cutoff=float(model["cutoff"]),
+                    damping=float(model["damping"]),
+                    actuator=ActuatorModel(
+                        bandwidth=float(model["actuator_bandwidth"]),
+                        damping=float(model["actuator_damping"]),
+                    ),
+                )
+            except KeyError as err:
+                msg = f"config/plant_sim.yaml lacks the model parameter {err.args[0]!r}."
+                raise ConfigError(msg) from err
+            plants = [
+                (f"the ROM at load position {p!r} m", rom.plant)
+                for p, rom in zip(family.positions, family.members(), strict=True)
+            ]
+        else:
+            plants = [(f"the plant file {spec!r}", load_plant(spec))]
+        try:
+            return [(label, DiscretePlant(_velocity_path(p), dt)) for label, p in plants]
+        except FlexarmError as err:
+            msg = f"Parameter stability.model = {spec!r} gives an unusable plant: {err}"
+            raise ConfigError(msg) from err
+
+    def _stability_reason(self, design: ControllerDesign) -> str | None:
+        """Return why ``design`` leaves the loop unstable on a model plant (None if stable)."""
+        limit = 1.0 - float(self._param("stability.margin")) - MARGINAL_TOLERANCE
+        for label, plant in self._models:
+            # The decoupled hidden states were removed by _velocity_path: every pole counts.
+            poles = closed_loop_poles(plant, design, include_hidden=True)
+            radius = float(np.max(np.abs(poles))) if poles.size else 0.0
+            if not radius < limit:
+                return (
+                    f"Gains kp = {design.kp!r}, ki = {design.ki!r} (with the filters requested) "
+                    f"leave the loop unstable on {label}: largest closed-loop pole "
+                    f"|z| = {radius:.9g}, required < {limit:.9g}."
+                )
+        return None
+
+    def _pre_set_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """Accept integers for the floating-point parameters (``gains.p:=1``)."""
+        out = []
+        for param in params:
+            current = self.get_parameter(param.name) if self.has_parameter(param.name) else None
+            if (
+                current is not None
+                and current.type_ == Parameter.Type.DOUBLE
+                and param.type_ == Parameter.Type.INTEGER
+            ):
+                out.append(Parameter(param.name, Parameter.Type.DOUBLE, float(param.value)))
+            else:
+                out.append(param)
+        return out
+
+    def _option_reason(self, name: str, value: Any) -> str | None:
+        """Return why ``value`` is invalid for a non-design live parameter (None if valid)."""
+        if name in ("watchdog.timeout", "reference.step_time", "reference.amplitude",
+                    "additive_input.timeout", "disturbance.step_time",
+                    "disturbance.amplitude") and not math.isfinite(value):
+            return f"Parameter {name} must be finite, got {value!r}."
+        if name == "watchdog.timeout" and value < 0.0:
+            return f"Parameter watchdog.timeout must be >= 0 s (0 = off), got {value!r}."
+        if name == "additive_input.timeout" and not value > 0.0:
+            return f"Parameter additive_input.timeout must be > 0 s, got {value!r}."
+        if name == "reference.profile" and value not in REFERENCE_PROFILES:
+            return (
+                f"Parameter reference.profile must be one of {REFERENCE_PROFILES!r}, "
+                f"got {value!r}."
+            )
+        if name == "disturbance.profile" and value not in DISTURBANCE_PROFILES:
+            return (
+                f"Parameter disturbance.profile must be one of {DISTURBANCE_PROFILES!r}, "
+                f"got {value!r}."
+            )
+        if name == "state.publish_every" and value < 0:
+            return f"Parameter state.publish_every must be >= 0, got {value!r}."
+        return None
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate only: the candidate design and options; nothing changes here."""
+        request = {p.name: p.value for p in params}
+        for name, value in request.items():
+            reason = self._option_reason(name, value)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        if not any(name in DESIGN_PARAMETERS for name in request):
+            return SetParametersResult(successful=True)
+        asked = ", ".join(f"{name} = {value!r}" for name, value in request.items())
+        try:
+            candidate = design_from_parameters(self._design_values(request), self.sample_rate)
+        except ControlError as err:
+            return SetParametersResult(successful=False, reason=f"Rejected {asked}: {err}")
+        reason = self._stability_reason(candidate)
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=f"Rejected {asked}: {reason}")
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply the accepted request (all its parameters at once, before the next sample)."""
+        names = {p.name for p in params}
+        if names & DESIGN_PARAMETERS.keys():
+            design = design_from_parameters(self._design_values(), self.sample_rate)
+            self.controller.set_design(design, bumpless=True)
+            self.get_logger().info(
+                f"design changed ({', '.join(sorted(names))}): kp {design.kp!r}, ki {design.ki!r}"
+            )
+        old_timeout = self.watchdog_timeout
+        self._read_options()
+        if self.watchdog_timeout != old_timeout:
+            self._watchdog_timer.timer_period_ns = round(self._watchdog_period() * 1e9)
+        if "additive_input.timeout" in names:
+            self._wait_timer.timer_period_ns = round(self._wait_period() * 1e9)
+
+    def _watchdog_period(self) -> float:
+        timeout = float(self._param("watchdog.timeout"))
+        return min(max(timeout / 10.0, 1e-3), 0.1) if timeout > 0.0 else 0.1
+
+    def _wait_period(self) -> float:
+        return min(max(float(self._param("additive_input.timeout")) / 10.0, 1e-3), 0.1)
+
+    # ----------------------------------------------------------------- inputs
+    def _on_setpoint(self, msg: Float64) -> None:
+        value = float(msg.data)
+        if not math.isfinite(value):
+            self.rejected_setpoints += 1
+            self.get_logger().warning(f"velocity_setpoint {value!r} is not finite: ignored")
+            return
+        self._setpoint = value
+
+    def _on_offset(self, msg: JointState) -> None:
+        if not msg.effort or not math.isfinite(msg.effort[0]):
+            self.rejected_offsets += 1
+            return
+        value = float(msg.effort[0])
+        self._offset_latest = value
+        if not self.synchronous:
+            return
+        ns = stamp_to_ns(msg.header.stamp)
+        if ns <= self._last_done_ns:
+            self.additive_stale += 1
+            return
+        if len(self._offsets) >= _MAX_BUFFERED_OFFSETS:
+            self._offsets.pop(next(iter(self._offsets)))
+        self._offsets[ns] = value
+        pending = self._pending
+        if pending is not None and pending[1] == ns:
+            self._pending = None
+            self._complete(pending[0], ns, pending[2], self._offsets.pop(ns))
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        if not msg.velocity:
+            self.rejected_samples += 1
+            return
+        self._last_sample_wall = time.monotonic()
+        if self._tripped:
+            self._resume()
+        stamp = msg.header.stamp
+        self._last_stamp = stamp
+        ns = stamp_to_ns(stamp)
+        y = float(msg.velocity[0])
+        if not self.event_driven:
+            self._latest = (stamp, ns, y)
+            return
+        if self._pending is not None:  # a newer sample overtakes the one waiting for its offset
+            self._expire_pending()
+        if not self.synchronous:
+            self._complete(stamp, ns, y, self._offset_latest)
+            return
+        offset = self._offsets.pop(ns, None)
+        if offset is not None:
+            self._complete(stamp, ns, y, offset)
+        elif self.count_publishers(self._offset_topic) > 0:
+            self._pending = (stamp, ns, y, time.monotonic())
+        else:
+            self._complete(stamp, ns, y, 0.0)
+
+    def _check_pending(self) -> None:
+        pending = self._pending
+        if pending is not None and time.monotonic() - pending[3] >= self.additive_timeout:
+            self._expire_pending()
+
+    def _expire_pending(self) -> None:
+        pending = self._pending
+        if pending is None:
+            return
+        self._pending = None
+        self.additive_misses += 1
+        self.get_logger().warning(
+            f"no torque_offset for the sample stamped {pending[1] * 1e-9:.6f} s: 0 applied",
+            throttle_duration_sec=1.0,
+        )
+        self._complete(pending[0], pending[1], pending[2], 0.0)
+
+    def _on_timer(self) -> None:
+        latest = self._latest
+        if latest is None or self._tripped:
+            return
+        self._complete(latest[0], latest[1], latest[2], self._offset_latest)
+
+    # ----------------------------------------------------------------- output
+    def _reference(self, ns: int) -> float:
+        if self.profile == "step":
+            return self._amplitude if ns >= self._step_ns else 0.0
+        return self._setpoint
+
+    def _complete(self, stamp: Time, ns: int, y: float, offset: float) -> None:
+        """One controller sample: update, publish the command and (maybe) the state."""
+        ctrl = self.controller
+        r = self._reference(ns)
+        e = r - y
+        try:
+            u = ctrl.update(e)
+        except ControlError as err:
+            self.rejected_samples += 1
+            self.get_logger().error(f"sample skipped: {err}", throttle_duration_sec=1.0)
+            return
+        self._last_done_ns = max(self._last_done_ns, ns)
+        if self._offsets:  # drop buffered offsets of samples already done
+            for key in [k for k in self._offsets if k <= ns]:
+                del self._offsets[key]
+        if self.disturbance_profile == "step" and ns >= self._dist_ns:
+            offset += self._dist_amplitude
+        command = u + offset
+        self.samples += 1
+        if self.event_driven:  # (in lock-step the next sample comes after this answer)
+            self._last_sample_wall = time.monotonic()
+        cmd = self._cmd
+        cmd.header.stamp = stamp
+        cmd.effort = [command]
+        self._pub_cmd.publish(cmd)
+        every = self.publish_every
+        if every:
+            self._state_counter += 1
+            if self._state_counter >= every:
+                self._state_counter = 0
+                self._publish_state(
+                    stamp, r, y, e, u, ctrl.last_unsaturated_output, offset, command
+                )
+
+    def _publish_state(
+        self, stamp: Time, r: float, y: float, e: float, u: float, unsat: float,
+        offset: float, command: float,
+    ) -> None:
+        ctrl = self.controller
+        design = ctrl.design
+        msg = self._state
+        msg.header.stamp = stamp
+        msg.position = [
+            r, y, e, u, unsat, offset, command, ctrl.integral_term,
+            1.0 if ctrl.saturated else 0.0, 1.0 if ctrl.held else 0.0, design.kp, design.ki,
+        ]
+        self._pub_state.publish(msg)
+
+    # --------------------------------------------------------------- watchdog
+    def _watchdog_check(self) -> None:
+        timeout = self.watchdog_timeout
+        last = self._last_sample_wall
+        if timeout <= 0.0 or last is None or self._pending is not None:
+            return  # off, not armed yet, or a sample is waiting for its additive input
+        if not self._tripped:
+            silent = time.monotonic() - last
+            if silent < timeout:
+                return
+            self._tripped = True
+            self._tripped_at = time.monotonic()
+            self.watchdog_trips += 1
+            self.controller.hold()
+            self.get_logger().warning(
+                f"watchdog: no encoder sample for {silent:.3f} s (timeout {timeout:g} s): "
+                "zero torque commanded, controller held"
+            )
+            stamp = self._publish_zero()
+            self._publish_state(stamp, math.nan, math.nan, math.nan, 0.0, 0.0, 0.0, 0.0)
+            return
+        self._publish_zero()  # keep commanding zero while tripped
+
+    def _publish_zero(self) -> Time:
+        stamp = self._last_stamp
+        cmd = self._cmd
+        cmd.header.stamp = stamp
+        cmd.effort = [0.0]
+        self._pub_cmd.publish(cmd)
+        return stamp
+
+    def _resume(self) -> None:
+        self._tripped = False
+        self.controller.release()
+        self.get_logger().info(
+            f"watchdog: encoder samples back after {time.monotonic() - self._tripped_at:.3f} s "
+            "of hold: controller released"
+        )
+
+    def _publish_status(self) -> None:
+        status = {
+            "samples": self.samples,
+            "held": self._tripped,
+            "watchdog_trips": self.watchdog_trips,
+            "additive_misses": self.additive_misses,
+            "additive_stale": self.additive_stale,
+            "rejected_offsets": self.rejected_offsets,
+            "rejected_samples": self.rejected_samples,
+            "rejected_setpoints": self.rejected_setpoints,
+            "kp": self.controller.design.kp,
+            "ki": self.controller.design.ki,
+        }
+        self._pub_status.publish(String(data=json.dumps(status)))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run flexarm_ros velocity_controller``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = VelocityControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FlexarmError as err:
+        sys.stderr.write(f"ERROR: velocity_controller cannot start: {err}\n")
+        raise SystemExit(2) from err
+    except RuntimeError:
+        # SIGINT shuts the context down; an executor already waiting may then fail with
+        # RCLError ("context is not valid") instead of ExternalShutdownException.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
