@@ -13,6 +13,7 @@ NODES = [
     "frf_estimator",
     "plant_sim",
     "recorder",
+    "tuner",
     "velocity_controller",
 ]
 

@@ -11,6 +11,9 @@ plant_sim:
       seed: 1
 velocity_controller:
   ros__parameters:
+    gains:                          # conservative starting gains (low bandwidth, stable on the
+      p: 0.05                       # whole ROM family); the tuner replaces them
+      i: 0.02                       # (Ms = 1.22 on every member of the ROM family)
     reliable_sensors: true          # lock-step: every sample must reach the controller
     additive_input:
       synchronous: true             # the excitation of sample k is applied at sample k

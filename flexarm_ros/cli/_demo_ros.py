@@ -127,6 +127,8 @@ class Orchestrator:
                                                          "frf_estimator")),
                   timeout, "the nodes to report their status")
         for service in self.services:
+            if service.startswith("/tuner/"):
+                continue  # the tuner starts when the FRFs exist (its plant set is read-only)
             client = self.services[service]
             self.wait(lambda c=client: c.service_is_ready(), timeout, f"service {service}")
         self.wait(lambda: self.sim_time() > 0.0, timeout, "the simulation to run")
@@ -171,7 +173,9 @@ class Orchestrator:
         return frf_file
 
     def tune(self, frf_files: list[Path]) -> dict[str, Any]:
-        self.set_params("tuner", {"plants.frf_files": [str(f) for f in frf_files]})
+        files = ", ".join(str(f) for f in frf_files)
+        self.graph.start("tuner", "-p", "plants.family:=false", "-p", f"plants.frf_files:=[{files}]")
+        self.stages.say(f"tuner started on {len(frf_files)} measured FRFs")
         self.tuner_result = None
         response = self.trigger("/tuner/tune", timeout=300.0)
         self.stages.say(f"tuner: {response.message}")
@@ -245,9 +249,9 @@ def _argmax(values: list[float]) -> int:
 
 
 def _ms_per_plant(result: dict[str, Any], count: int) -> list[float]:
-    """Peak |S| per plant from the tuner's verification (key names tolerant)."""
-    for key in ("ms", "norms", "per_plant_norms"):
-        value = result.get(key)
-        if isinstance(value, list) and len(value) == count:
-            return [float(v) if v is not None else math.nan for v in value]
-    return [math.nan] * count
+    """Peak |S| per plant (in the tuner's plant order) from the tuner's verification."""
+    names = [p.get("name") for p in result.get("plants", [])]
+    ms = {n.get("plant"): float(n["norm"]) for n in result.get("norms", [])
+          if n.get("kind") == "S" and n.get("norm") is not None}
+    values = [ms.get(name, math.nan) for name in names]
+    return values if len(values) == count else [math.nan] * count

@@ -129,7 +129,6 @@ def run(args: argparse.Namespace) -> int:
         graph.start("velocity_controller", "-r", "torque_offset:=excitation/signal")
         graph.start("excitation")
         graph.start("frf_estimator")
-        graph.start("tuner")
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
