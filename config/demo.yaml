@@ -24,7 +24,9 @@ velocity_controller:
       model: family                 # reject gains that destabilise any ROM of the family
 excitation:
   ros__parameters:
-    band_hz: [2.0, 1000.0]          # [Hz] first arm mode ~45 Hz, second ~265 Hz, coupling 420 Hz
+    band_hz: [2.0, 2490.0]          # [Hz] up to just below Nyquist (2500 Hz): the tuner's discrete
+                                    # Nyquist test needs the FRF up to pi/T; arm modes ~45, ~265 Hz,
+                                    # coupling 420 Hz
     period_samples: 2500            # 0.5 s period, 2 Hz line spacing at 5 kHz
     spacing: linear
     line_step: 1

@@ -14,6 +14,7 @@ recorder:
       - tuner/result
       - /clock                     # rosgraph_msgs/Clock (lock-step simulation)
       - plant_sim/status           # std_msgs/String, JSON
+      - /parameter_events          # rcl_interfaces/ParameterEvent: gains and filters in force
     topic_types: [""]              # optional "topic=pkg/msg/Type"; others discovered from the graph
     output: ""                     # bag directory; "" = flexarm_<date>-<time>
     storage: mcap                  # mcap | sqlite3
