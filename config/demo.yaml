@@ -17,7 +17,7 @@ velocity_controller:
     reliable_sensors: true          # lock-step: every sample must reach the controller
     additive_input:
       synchronous: true             # the excitation of sample k is applied at sample k
-      timeout: 2.0                  # [s] wall time
+      timeout: 10.0                 # [s] wall time (lock-step: waiting costs nothing)
     watchdog:
       timeout: 2.0                  # [s] wall time; lock-step stalls are not sensor loss
     stability:

@@ -98,6 +98,7 @@ __all__ = [
     "TuningResult",
     "controller_design_from_parameters",
     "family_plants",
+    "fit_frf_plants",
     "fixed_part",
     "frf_plant",
     "load_frf_plants",
@@ -360,6 +361,7 @@ def frf_plant(
     output_name: str = OUTPUT_NAME,
     integrators: int = 1,
     confidence: float = 0.95,
+    low_frequency_decades: float = 3.0,
 ) -> FrfPlant:
     """Make an :class:`FrfPlant` (physical frequencies) of one output of an FRF file.
 
@@ -376,6 +378,9 @@ def frf_plant(
         Nyquist stability test.
     confidence : float
         Level of the confidence discs ``|P - P_hat| <= r`` from the variances (robust mode).
+    low_frequency_decades : float
+        With ``integrators > 0``: the data are extended this many decades below the first
+        line by the integrator asymptote ``P(w1) (w1/w)^integrators`` (0 = no extension).
 
     Returns
     -------
@@ -390,10 +395,22 @@ def frf_plant(
         raise ControlError(msg)
     if name is None:
         name = "FRF" if data.load_position is None else f"{1000.0 * data.load_position:g} mm FRF"
+    omega = data.omega[keep]
+    values = data.frf[row, keep]
+    variance = data.variance[row, keep]
+    if integrators > 0 and low_frequency_decades > 0.0:
+        # Below the first line the rigid-body integrators dominate: P(w) = P(w1) (w1 / w)^n.
+        # The FRF-data Nyquist test needs the data to start where the loop's integrators
+        # dominate, and the low-frequency |S| peak of a PI loop lies below a 2 Hz line grid.
+        w1 = omega[0]
+        ext = np.logspace(np.log10(w1) - low_frequency_decades, np.log10(w1), 61)[:-1]
+        omega = np.concatenate([ext, omega])
+        values = np.concatenate([values[0] * (w1 / ext) ** integrators, values])
+        variance = np.concatenate([variance[0] * (w1 / ext) ** (2 * integrators), variance])
     return FrfPlant.from_variance(
-        data.omega[keep],
-        data.frf[row, keep],
-        data.variance[row, keep],
+        omega,
+        values,
+        variance,
         confidence=confidence,
         integrators=integrators,
         sample_time=1.0 / data.sample_rate,
@@ -416,6 +433,69 @@ def load_frf_plants(
         out.append(
             frf_plant(data, name=name, output_name=output_name, integrators=integrators,
                       confidence=confidence)
+        )
+    return tuple(out)
+
+
+def fit_frf_plants(
+    paths: Sequence[str | Path],
+    *,
+    order: int,
+    output_name: str = OUTPUT_NAME,
+    integrators: int = 1,
+    domain: str = "z",
+) -> tuple[Plant, ...]:
+    """Parametric models of measured FRFs (eq. 29-32) for the tuner: one plant per FRF file.
+
+    Each file's ``output_name`` row is fitted by :func:`flexarm_ros.ident.fit_frf` in the z
+    domain (the FRF is measured on the sampled system) with ``integrators`` known rigid-body
+    poles imposed; the continuous plant (exact inverse ZOH) is returned, labelled with the FRF's
+    load position. This is the paper's data-driven route (sec. 2.4, scenario 1) and what to use
+    when the FRF grid cannot resolve the low-frequency asymptote that the FRF-data Nyquist test
+    needs (the first line must lie where the loop's integrators dominate).
+
+    Raises
+    ------
+    IdentificationError
+        If a fit fails (named with the file).
+    """
+    from flexarm_ros.errors import IdentificationError
+    from flexarm_ros.ident import fit_frf
+
+    out = []
+    for path in paths:
+        data = load_frf(path)
+        plant = None
+        used = order
+        # A z-domain fit can place a real pole on the negative axis (aliased dynamics), which
+        # has no continuous equivalent; then the next orders are tried (at most 4 more).
+        for used in range(order, order + 5):
+            try:
+                fit = fit_frf(data, order=used, outputs=[output_name], domain=domain,
+                              integrators=integrators)
+            except IdentificationError as err:
+                msg = f"Fitting the FRF file {str(path)!r} (order {used}) failed: {err}"
+                raise IdentificationError(msg) from err
+            plant = fit.plant
+            if plant is not None:
+                break
+        if plant is None:
+            msg = (
+                f"No fit of the FRF file {str(path)!r} of order {order}..{order + 4} has a "
+                "continuous-time equivalent (a real discrete pole on the negative axis)."
+            )
+            raise IdentificationError(msg)
+        meta = dict(plant.metadata)
+        meta.update({"source": "fit", "frf_file": str(path), "fit_order": int(used)})
+        if data.load_position is not None:
+            meta["load_position"] = float(data.load_position)
+        else:
+            meta["name"] = f"{Path(path).stem} fit"
+        names = plant.output_names if len(plant.output_names) == plant.n_outputs else ()
+        out.append(
+            Plant(plant.A, plant.B, plant.C, plant.D, input_names=("torque",),
+                  output_names=(output_name,) if plant.n_outputs == 1 else names,
+                  metadata=meta)
         )
     return tuple(out)
 

@@ -82,6 +82,7 @@ from flexarm_ros.control.tuning import (
     TuningResult,
     controller_design_from_parameters,
     family_plants,
+    fit_frf_plants,
     load_frf_plants,
     load_model_plants,
     parse_constraint,
@@ -222,6 +223,9 @@ class TunerNode(Node):
                 name, Parameter.Type.STRING_ARRAY,
                 ParameterDescriptor(description=f"{what} of the plant set.", read_only=True),
             )
+        declare(self, "plants.frf_fit_order", 0,
+                "0 = design on the FRF data; N > 0 = on order-N z-domain fits of the FRF files "
+                "(eq. 29-32, rigid-body integrator imposed).", read_only=True, low=0, high=200)
         declare(self, "plants.frf_topic", "",
                 "Live FRF topic (e.g. frf_estimator/frf); '' = none.", read_only=True)
         declare(self, "plants.confidence", 0.95,
@@ -303,8 +307,12 @@ class TunerNode(Node):
                     "plant_sim.yaml")
                 plants.extend(family_plants(config))
             plants.extend(load_model_plants(self._strings("plants.model_files")))
-            plants.extend(load_frf_plants(self._strings("plants.frf_files"),
-                                          confidence=float(self._param("plants.confidence"))))
+            fit_order = int(self._param("plants.frf_fit_order"))
+            if fit_order > 0:
+                plants.extend(fit_frf_plants(self._strings("plants.frf_files"), order=fit_order))
+            else:
+                plants.extend(load_frf_plants(self._strings("plants.frf_files"),
+                                              confidence=float(self._param("plants.confidence"))))
         except FlexarmError as err:
             msg = f"The plant set cannot be loaded: {err}"
             raise ConfigError(msg) from err

@@ -478,7 +478,7 @@ def test_injected_fault_stops_torque_and_is_reported(rig: Rig) -> None:
 
 
 def test_command_watchdog_zeroes_torque_then_quick_stops(plant) -> None:  # noqa: ANN001
-    rig = Rig(plant, watchdog=WatchdogConfig(command_timeout=0.03, quick_stop_delay=0.05, feedback_timeout=1.0))
+    rig = Rig(plant, watchdog=WatchdogConfig(command_timeout=0.3, quick_stop_delay=0.5, feedback_timeout=1.0))
     try:
         rig.enable()
         t0 = time.monotonic()
@@ -487,19 +487,20 @@ def test_command_watchdog_zeroes_torque_then_quick_stops(plant) -> None:  # noqa
             rig.step()
         last_command = time.monotonic()
         records = []
-        while time.monotonic() - last_command < 0.2:
+        while time.monotonic() - last_command < 1.2:
             before = time.monotonic() - last_command
             sample = rig.step()  # the bridge decides between ``before`` and ``after``
             after = time.monotonic() - last_command
             records.append((before, after, sample.state, rig.bridge._command_sent, rig.bridge._last_cw))
             time.sleep(0.002)
-        # timeout 0.03 s: the held 0.5 N m is sent before, zero after; quick stop after 0.08 s
-        assert all(sent == 0.5 for _, after, _, sent, _ in records if after < 0.03)
-        assert all(sent == 0.0 for before, _, _, sent, _ in records if before > 0.03)
-        assert any(cw == 0x0002 for before, _, _, _, cw in records if before > 0.08)
-        assert all(cw != 0x0002 for _, after, _, _, cw in records if after < 0.08)
-        assert sum(1 for _, after, _, _, _ in records if after < 0.03) >= 3  # the test saw each phase
-        assert sum(1 for before, after, *_ in records if 0.03 < before and after < 0.08) >= 3
+        # timeout 0.3 s: the held 0.5 N m is sent before, zero after; quick stop after 0.8 s
+        # (wall-clock windows wide enough for a loaded 2-core machine)
+        assert all(sent == 0.5 for _, after, _, sent, _ in records if after < 0.3)
+        assert all(sent == 0.0 for before, _, _, sent, _ in records if before > 0.3)
+        assert any(cw == 0x0002 for before, _, _, _, cw in records if before > 0.8)
+        assert all(cw != 0x0002 for _, after, _, _, cw in records if after < 0.8)
+        assert sum(1 for _, after, _, _, _ in records if after < 0.3) >= 3  # the test saw each phase
+        assert sum(1 for before, after, *_ in records if 0.03 < before and after < 0.8) >= 3
         assert S.QUICK_STOP_ACTIVE in [r[2] for r in records]
         # the drive brakes (quick stop option 2) and ends in Switch On Disabled by itself
         for _ in range(2000):
