@@ -24,6 +24,7 @@ velocity_controller:
       model: family                 # reject gains that destabilise any ROM of the family
 excitation:
   ros__parameters:
+    reliable_sensors: true          # lock-step: the excitation must see every sample
     band_hz: [2.0, 2490.0]          # [Hz] up to just below Nyquist (2500 Hz): the tuner's discrete
                                     # Nyquist test needs the FRF up to pi/T; arm modes ~45, ~265 Hz,
                                     # coupling 420 Hz
@@ -50,5 +51,6 @@ flexarm_demo:
     identification_timeout: 600.0   # [s] wall time per load position
     settle_time: 0.3                # [s] sim time before each validation step
     step_amplitude: 10.0            # [rad/s] velocity step
-    step_duration: 0.6              # [s] sim time recorded after each step
+    step_duration: 3.0              # [s] sim time recorded after each step (the tuned loop
+                                    # settles in about 2 s)
     disturbance_amplitude: 1.0      # [N m] input-disturbance step (7 % of the 14.4 N m peak)

@@ -23,6 +23,7 @@ excitation:
     # --- experiment ---
     periods: 10                  # averaged periods M
     transient_periods: 3         # periods played first and discarded by the estimator
+    reliable_sensors: false      # joint_states reliable (true with a lock-step plant_sim), read-only
     lead_samples: 1              # publish the value of sample k on receipt of sample k - lead
     publish_idle: true           # publish 0 for samples outside an experiment
     autostart: false             # start an experiment when the node starts (else ~/start)

@@ -217,7 +217,13 @@ class Orchestrator:
         kp, ki = result["controller_gains"]["gains.p"], result["controller_gains"]["gains.i"]
         self.stages.say(f"controller now runs kp = {kp:.6g}, ki = {ki:.6g}")
         ms = _ms_per_plant(result, len(positions))
-        worst = positions[int(_argmax(ms))] if ms and all(math.isfinite(m) for m in ms) else max(positions)
+        # Worst case: the largest Ms (ties, within 1e-3, go to the larger load position, the
+        # paper's worst case: the first resonance lowest, the most phase lag).
+        if ms and all(math.isfinite(m) for m in ms):
+            top = max(ms)
+            worst = max(p for p, m in zip(positions, ms) if m >= top - 1e-3)
+        else:
+            worst = max(positions)
         self.stages.begin("validation")
         validation = self.validate(worst, settings)
         return {
@@ -242,10 +248,6 @@ class Orchestrator:
             self.node.destroy_node()
         finally:
             rclpy.try_shutdown()
-
-
-def _argmax(values: list[float]) -> int:
-    return max(range(len(values)), key=lambda i: values[i])
 
 
 def _ms_per_plant(result: dict[str, Any], count: int) -> list[float]:

@@ -109,7 +109,11 @@ def run(args: argparse.Namespace) -> int:
     if not positions:
         print("ERROR: no load positions to identify (demo.yaml load_positions).", file=sys.stderr)
         return 2
-    domain, lock = claim_domain()
+    try:
+        domain, lock = claim_domain(probe=True)
+    except GraphError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        return 1
     env = graph_env(domain)
     import os
 
@@ -209,7 +213,9 @@ def _print_summary(s: dict[str, Any]) -> None:
         print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')}")
     for key, label in (("step", "velocity step"), ("disturbance", "input-disturbance step")):
         f = s.get(key) or {}
-        print(f"{label}: overshoot {_fmt(f.get('overshoot'), '.3g')} %, settling time "
+        over = f.get("overshoot")
+        over = 100.0 * over if isinstance(over, (int, float)) else over
+        print(f"{label}: overshoot {_fmt(over, '.3g')} %, settling time "
               f"{_fmt(f.get('settling_time'), '.3g')} s, e_rms {_fmt(f.get('e_rms'), '.3g')}, "
               f"e_pk-pk {_fmt(f.get('e_pk_pk'), '.3g')}")
     print("stage wall times: " + ", ".join(f"{k} {v:.1f} s" for k, v in s["stage_seconds"].items()))

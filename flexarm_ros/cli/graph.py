@@ -22,15 +22,42 @@ from typing import IO
 
 from flexarm_ros.errors import FlexarmError
 
-__all__ = ["GraphError", "NodeGraph", "claim_domain"]
+__all__ = ["GraphError", "NodeGraph", "claim_domain", "domain_is_empty", "graph_env"]
 
 
 class GraphError(FlexarmError):
     """A node of the graph could not be started or ended unexpectedly."""
 
 
-def claim_domain() -> tuple[int, IO[str] | None]:
-    """A free ROS_DOMAIN_ID in 1..100 and the open lock file that holds it (keep it open)."""
+_PROBE = """
+import sys, time, rclpy
+rclpy.init()
+node = rclpy.create_node("flexarm_domain_probe")
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+others = [n for n in node.get_node_names() if n != "flexarm_domain_probe"]
+print(len(others))
+"""
+
+
+def domain_is_empty(domain: int, seconds: float = 1.5) -> bool:
+    """True if no ROS node is seen on ``domain`` (localhost) within ``seconds`` of discovery."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    try:
+        out = subprocess.run([sys.executable, "-c", _PROBE, str(seconds)], env=env,
+                             capture_output=True, text=True, timeout=30.0, check=True)
+    except (subprocess.SubprocessError, OSError):
+        return False
+    return out.stdout.strip().splitlines()[-1:] == ["0"]
+
+
+def claim_domain(*, probe: bool = False) -> tuple[int, IO[str] | None]:
+    """A free ROS_DOMAIN_ID in 1..100 and the open lock file that holds it (keep it open).
+
+    The lock keeps other flexarm runs (demos, test runs) off the domain; with ``probe`` the
+    domain must also show no ROS node at all (e.g. left over from a killed run).
+    """
     lock_dir = Path(tempfile.gettempdir()) / "flexarm_ros_test_domains"
     lock_dir.mkdir(exist_ok=True)
     candidates = list(range(1, 101))
@@ -42,8 +69,12 @@ def claim_domain() -> tuple[int, IO[str] | None]:
         except OSError:
             handle.close()
             continue
+        if probe and not domain_is_empty(domain):
+            handle.close()
+            continue
         return domain, handle
-    return random.SystemRandom().randint(1, 100), None
+    msg = "No free ROS domain id in 1..100 (all locked or in use by other ROS nodes)."
+    raise GraphError(msg)
 
 
 @dataclass

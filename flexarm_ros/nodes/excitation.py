@@ -83,7 +83,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
-from flexarm_ros.nodes._common import command_qos, declare, stamp_to_ns
+from flexarm_ros.nodes._common import command_qos, declare, sensor_qos, stamp_to_ns
 
 __all__ = [
     "DESIGN_PARAMETERS",
@@ -276,8 +276,12 @@ class ExcitationNode(Node):
             if self.injection == "velocity_setpoint" else None
         )
         self._pub_status = self.create_publisher(String, "~/status", 10)
+        # Reliable with a lock-step plant (every sample must be seen: the value of sample k is
+        # published on receipt of sample k - lead); best effort connects to any publisher.
         self.create_subscription(
-            JointState, "joint_states", self._on_joint_states, qos_profile_sensor_data
+            JointState, "joint_states", self._on_joint_states,
+            sensor_qos(True) if self.get_parameter("reliable_sensors").value
+            else qos_profile_sensor_data,
         )
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
@@ -324,6 +328,9 @@ class ExcitationNode(Node):
                 low=1, high=1_000_000)
         declare(self, "transient_periods", 3, "Periods excited first and discarded.",
                 low=0, high=1_000_000)
+        declare(self, "reliable_sensors", False,
+                "Subscribe joint_states reliable (true with a lock-step plant_sim).",
+                read_only=True)
         declare(self, "lead_samples", 1,
                 "Publish the value of sample k on receipt of sample k - lead_samples (>= 0).",
                 low=0, high=100_000)

@@ -1,0 +1,171 @@
+"""The main job end to end: ``flexarm demo`` on the simulated arm (issue: the main job).
+
+Runs the README's main command once (all five load positions; several minutes), then checks
+
+* the summary printed and ``summary.json`` agree with the report's ``analysis.json``;
+* the final gains give Ms <= 1.4 (+1e-3) on all five ROMs, by a dense frequency sweep of the
+  discrete loop (ZOH plant x the controller's own discrete frequency response) that shares
+  nothing with the tuner's region code;
+* the recorded velocity step matches the ROM's closed-loop prediction: e_rms below 5 sigma of
+  the velocity noise (sigma = 0.002 rad/s in config/demo.yaml). The error of a correct model is
+  S n, |S| <= 1.4, so about sigma; the rest of the bound covers the residual motion that the
+  prediction (started from equilibrium) does not know;
+* and that killing plant_sim mid-run ends the demo with a clear message, the controller keeps
+  its starting gains and the bag written so far is readable.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexarm_ros.cli.paths import default_config_path
+from flexarm_ros.control import ControllerDesign
+from flexarm_ros.model.arm import load_arm_parameters, read_ros_parameters
+from flexarm_ros.model.family import build_family
+from flexarm_ros.model.rom import ActuatorModel
+from flexarm_ros.sim import DiscretePlant
+
+ROOT = Path(__file__).resolve().parents[1]
+NOISE_STD = 0.002  # [rad/s] config/demo.yaml plant_sim realism.velocity_noise_std
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _demo(out: Path, *args: str, timeout: float = 900.0) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)  # the demo claims a domain of its own
+    return subprocess.run(
+        [sys.executable, "-m", "flexarm_ros.cli.main", "demo", "--out", str(out), *args],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout, check=False,
+    )
+
+
+def _family() -> tuple[list, ControllerDesign]:
+    cfg = read_ros_parameters(default_config_path("plant_sim.yaml"), "plant_sim")["model"]
+    family = build_family(
+        load_arm_parameters(default_config_path("arm.yaml")),
+        tuple(cfg["positions"]), n_modes=int(cfg["n_modes"]), cutoff=float(cfg["cutoff"]),
+        damping=float(cfg["damping"]),
+        actuator=ActuatorModel(bandwidth=float(cfg["actuator_bandwidth"]),
+                               damping=float(cfg["actuator_damping"])),
+    )
+    ctrl = read_ros_parameters(default_config_path("velocity_controller.yaml"),
+                               "velocity_controller")
+    design = ControllerDesign(
+        kp=1.0, ki=1.0, dt=1.0 / float(ctrl["sample_rate"]),
+        notch_frequency=float(ctrl["notch"]["frequency"]),
+        notch_zero_damping=float(ctrl["notch"]["zero_damping"]),
+        notch_pole_damping=float(ctrl["notch"]["pole_damping"]),
+        lowpass_frequency=float(ctrl["lowpass"]["frequency"]),
+    )
+    return family.members(), design
+
+
+def _peak_sensitivity(plant, design: ControllerDesign) -> float:  # noqa: ANN001
+    """max |1 / (1 + C(e^jwT) P(e^jwT))| by a dense sweep, refined around the maximum."""
+    dt = design.dt
+    disc = DiscretePlant(plant, dt)
+    iv = plant.output_index("motor_velocity")
+    w = np.geomspace(1e-2, math.pi / dt * 0.9999, 200_000)
+    for _ in range(3):
+        p = disc.frequency_response(w)[iv, 0]
+        s = 1.0 / (1.0 + design.frequency_response(w, discrete=True) * p)
+        k = int(np.argmax(np.abs(s)))
+        lo, hi = w[max(k - 2, 0)], w[min(k + 2, w.size - 1)]
+        peak = float(np.abs(s[k]))
+        w = np.linspace(lo, hi, 2001)
+    return peak
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("demo")
+    return out, _demo(out)
+
+
+def test_demo_completes_and_report_agrees_with_summary(demo_run) -> None:  # noqa: ANN001
+    out, proc = demo_run
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("kp", "ki", "ms", "load_positions_mm", "e_rms", "e_pk_pk", "stage_seconds"):
+        assert key in summary, key
+    assert summary["load_positions_mm"] == [180.0, 185.0, 190.0, 195.0, 200.0]
+    analysis = json.loads((out / "report" / "analysis.json").read_text())
+    steps = [e for e in analysis["experiments"] if e["type"] == "step_reference"]
+    assert steps, analysis["experiments"]
+    assert summary["e_rms"] == pytest.approx(steps[-1]["e_rms"], rel=1e-12)
+    assert summary["e_pk_pk"] == pytest.approx(steps[-1]["e_pk_pk"], rel=1e-12)
+    assert f"kp = {summary['kp']:.6g}" in proc.stdout
+    assert f"e_rms {summary['e_rms']:.3g}" in proc.stdout
+    assert (out / "report" / "report.html").stat().st_size > 10_000
+    assert summary["wall_seconds"] < 600.0
+    idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
+    assert sorted(round(e["load_position"], 3) for e in idents) == [0.18, 0.185, 0.19, 0.195, 0.2]
+
+
+def test_demo_gains_meet_ms_on_all_roms(demo_run) -> None:  # noqa: ANN001
+    out, proc = demo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    members, design = _family()
+    design = design.with_gains(summary["kp"], summary["ki"])
+    peaks = [_peak_sensitivity(rom.plant, design) for rom in members]
+    assert max(peaks) <= 1.4 + 1e-3, peaks
+    assert max(peaks) > 1.3, peaks  # the design is not trivially detuned
+    assert summary["ms"] == pytest.approx(peaks, abs=5e-3)  # measured-FRF design vs models
+
+
+def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001
+    out, proc = demo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["e_rms"] < 5.0 * NOISE_STD, summary
+    assert summary["step"]["load_position"] == pytest.approx(0.2)
+
+
+def test_killing_plant_sim_ends_demo_cleanly(tmp_path: Path) -> None:
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flexarm_ros.cli.main", "demo", "--out", str(tmp_path),
+         "--positions", "0.19"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120.0
+        pid = None
+        while time.monotonic() < deadline and pid is None:
+            time.sleep(0.5)
+            listing = subprocess.run(["pgrep", "-f", f"flexarm_ros.nodes.plant_sim.*"],
+                                     capture_output=True, text=True, check=False).stdout.split()
+            log = tmp_path / "logs" / "frf_estimator.log"
+            if listing and log.exists() and (tmp_path / "bag").exists():
+                # plant_sim of this demo: the one started after our Popen (newest)
+                pid = int(sorted(listing, key=int)[-1])
+        assert pid is not None, "plant_sim never started"
+        time.sleep(8.0)  # mid-identification
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stdout[-2000:] + stderr[-2000:]
+    assert "plant_sim" in stderr and "exited unexpectedly" in stderr, stderr[-2000:]
+    from flexarm_ros.io.bags import read_bag
+
+    bag = read_bag(tmp_path / "bag")
+    assert len(bag["/joint_states"].log_time) > 100
+    gains = bag["/velocity_controller/state"]
+    names = list(gains.fields["name"])
+    kp = gains.fields["position"][:, names.index("kp")]
+    assert np.all(kp == kp[0]), "the controller's gains changed although no tuning ran"
