@@ -49,8 +49,8 @@ flexarm_demo:
     load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)
     start_timeout: 90.0             # [s] wall time for the nodes to come up
     identification_timeout: 600.0   # [s] wall time per load position
-    settle_time: 0.3                # [s] sim time before each validation step
+    settle_time: 0.5                # [s] sim time before each validation step
     step_amplitude: 10.0            # [rad/s] velocity step
-    step_duration: 3.0              # [s] sim time recorded after each step (the tuned loop
-                                    # settles in about 2 s)
+    step_duration: 4.0              # [s] sim time recorded after each step (the tuned loop
+                                    # settles to 2 % in about 3.3 s)
     disturbance_amplitude: 1.0      # [N m] input-disturbance step (7 % of the 14.4 N m peak)

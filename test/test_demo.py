@@ -169,3 +169,27 @@ def test_killing_plant_sim_ends_demo_cleanly(tmp_path: Path) -> None:
     names = list(gains.fields["name"])
     kp = gains.fields["position"][:, names.index("kp")]
     assert np.all(kp == kp[0]), "the controller's gains changed although no tuning ran"
+
+
+def test_bag_analysis_reproduces_online_frfs_and_resonances(demo_run) -> None:  # noqa: ANN001
+    """The FRF from the bag equals the frf_estimator's; the fitted first two resonances are
+    within 0.5 % of the ROM's (issue: recording and offline analysis, end to end)."""
+    from flexarm_ros.io import load_frf
+
+    out, proc = demo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    analysis = json.loads((out / "report" / "analysis.json").read_text())
+    idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
+    assert len(idents) == 5
+    for exp in idents:
+        mm = round(1000.0 * exp["load_position"], 3)
+        online = load_frf(out / "frf" / f"frf_{mm:g}mm.npz")
+        offline = load_frf(out / "report" / exp["frf_file"])
+        np.testing.assert_allclose(offline.omega, online.omega, rtol=1e-12)
+        for name in online.output_names:
+            a = online.frf[online.output_index(name)]
+            b = offline.frf[offline.output_index(name)]
+            assert np.max(np.abs(a - b) / np.abs(a)) < 1e-9, (mm, name)
+        modes = exp["fit"]["modes"]
+        for mode in modes[:2]:
+            assert abs(mode["rom_relative_error"]) < 5e-3, (mm, mode)

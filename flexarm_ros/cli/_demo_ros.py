@@ -116,7 +116,9 @@ class Orchestrator:
                 for n, v in zip(names, response.values)}
 
     def sim_time(self) -> float:
-        return float(self.status.get("plant_sim", {}).get("time", 0.0))
+        self._sim_time = max(getattr(self, "_sim_time", 0.0),
+                             float(self.status.get("plant_sim", {}).get("time", 0.0)))
+        return self._sim_time
 
     def wait_sim_time(self, t: float, timeout: float) -> None:
         self.wait(lambda: self.sim_time() >= t, timeout, f"simulated time {t:.3f} s")
@@ -134,11 +136,20 @@ class Orchestrator:
         self.wait(lambda: self.sim_time() > 0.0, timeout, "the simulation to run")
         self.stages.say("all nodes are up; the simulation runs")
 
+    def set_load_position(self, position: float) -> None:
+        """Set plant_sim's load position and wait until its status reports it (so that the
+        recording says which position is in force before the next experiment starts)."""
+        self.set_params("plant_sim", {"load_position": float(position)})
+        self.status.pop("plant_sim", None)
+        self.wait(lambda: abs(float(self.status.get("plant_sim", {}).get("load_position", -1.0))
+                              - position) < 1e-12,
+                  30.0, f"plant_sim to report load position {position!r} m")
+
     def identify(self, out: Path, position: float, timeout: float) -> Path:
         mm = round(position * 1000.0, 3)
         frf_file = out / "frf" / f"frf_{mm:g}mm.npz"
         frf_file.parent.mkdir(parents=True, exist_ok=True)
-        self.set_params("plant_sim", {"load_position": float(position)})
+        self.set_load_position(position)
         self.set_params("frf_estimator", {"output_file": str(frf_file),
                                           "load_position": float(position)})
         response = self.trigger("/frf_estimator/reset")
@@ -188,7 +199,7 @@ class Orchestrator:
         return result
 
     def validate(self, position: float, settings: dict[str, Any]) -> dict[str, Any]:
-        self.set_params("plant_sim", {"load_position": float(position)})
+        self.set_load_position(position)
         settle = float(settings.get("settle_time", 0.3))
         step_amplitude = float(settings.get("step_amplitude", 10.0))
         step_duration = float(settings.get("step_duration", 0.6))

@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         from flexarm_ros.cli.analyze_cmd import analyze_bag
 
         analysis = analyze_bag(out / "bag", out / "report", config_dir=config_dir,
-                               progress=lambda text: stages.say(f"[analyze] {text}"))
+                               progress=lambda text: stages.say(text.strip()))
         stages.end()
         summary.update(_validation_figures(analysis))
         summary["report"] = str(out / "report" / "report.html")

@@ -188,7 +188,8 @@ def _layout_clock(buf: bytes) -> _Layout:
 
 def _layout_string(buf: bytes) -> _Layout:
     w = _Walker(buf)
-    return _Layout(w.little, tuple(w.spans), None, {}, {"data": w.string()})
+    data = w.string()  # walk first: the spans must include the string's bytes
+    return _Layout(w.little, tuple(w.spans), None, {}, {"data": data})
 
 
 def _layout_float64_multi_array(buf: bytes) -> _Layout:
