@@ -38,7 +38,8 @@ from flexarm_ros.sim import DiscretePlant
 ROOT = Path(__file__).resolve().parents[1]
 NOISE_STD = 0.002  # [rad/s] config/demo.yaml plant_sim realism.velocity_noise_std
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+# The demo runs for several minutes: longer than the suite-wide per-test timeout.
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(1500)]
 
 
 def _demo(out: Path, *args: str, timeout: float = 900.0) -> subprocess.CompletedProcess[str]:
@@ -193,3 +194,42 @@ def test_bag_analysis_reproduces_online_frfs_and_resonances(demo_run) -> None:  
         modes = exp["fit"]["modes"]
         for mode in modes[:2]:
             assert abs(mode["rom_relative_error"]) < 5e-3, (mm, mode)
+
+
+def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path: Path) -> None:
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flexarm_ros.cli.main", "demo", "--out", str(tmp_path),
+         "--positions", "0.19"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 400.0
+        pid = None
+        while time.monotonic() < deadline and pid is None and proc.poll() is None:
+            time.sleep(0.2)
+            log = tmp_path / "logs" / "tuner.log"
+            if log.exists():
+                listing = subprocess.run(["pgrep", "-f", "flexarm_ros.nodes.tuner"],
+                                         capture_output=True, text=True, check=False)
+                pids = [int(p) for p in listing.stdout.split()]
+                if pids:
+                    pid = max(pids)
+        assert pid is not None, "the tuner never started"
+        time.sleep(1.5)  # it loads and fits the plant set, then serves ~/tune
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=180.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stdout[-2000:] + stderr[-2000:]
+    assert "tuner" in stderr, stderr[-2000:]
+    from flexarm_ros.io.bags import read_bag
+
+    bag = read_bag(tmp_path / "bag")
+    state = bag["/velocity_controller/state"]
+    names = list(state.fields["name"])
+    kp = state.fields["position"][:, names.index("kp")]
+    ki = state.fields["position"][:, names.index("ki")]
+    assert np.all(kp == 0.05) and np.all(ki == 0.02), "the controller left its starting gains"

@@ -108,7 +108,8 @@ class NodeGraph:
         cmd += list(ros_args)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = (self.log_dir / f"{node}.log").open("wb")
-        popen = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        popen = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                 preexec_fn=_die_with_parent)
         self.procs[node] = _Proc(node, popen, log)
 
     def check(self) -> None:
@@ -140,6 +141,17 @@ class NodeGraph:
         """End every node, those in ``order`` first; returns the exit codes."""
         names = list(order or []) + [n for n in self.procs if n not in (order or [])]
         return {name: self.stop(name) for name in names if name in self.procs}
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the demo process dies, so no node outlives it (Linux)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _tail(path: Path, lines: int = 8) -> str:

@@ -164,7 +164,7 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     procs.start(node_command(
         "excitation",
         *params(period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
-                band_hz="[5.0,500.0]", rms=0.5),
+                band_hz="[5.0,500.0]", rms=0.5, reliable_sensors=True),
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
