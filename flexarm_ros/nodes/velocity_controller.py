@@ -116,6 +116,7 @@ from std_msgs.msg import Float64, String
 
 from flexarm_ros.cli.paths import default_config_path
 from flexarm_ros.control.closed_loop import MARGINAL_TOLERANCE, closed_loop_poles
+from flexarm_ros.control.tuning import family_plants
 from flexarm_ros.control.velocity_controller import (
     ANTIWINDUP_STRATEGIES,
     DEFAULT_LOWPASS_FREQUENCY,
@@ -126,10 +127,7 @@ from flexarm_ros.control.velocity_controller import (
     VelocityController,
 )
 from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
-from flexarm_ros.model.arm import load_arm_parameters, read_ros_parameters
-from flexarm_ros.model.family import build_family
 from flexarm_ros.model.plant import Plant, load_plant
-from flexarm_ros.model.rom import ActuatorModel
 from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, sensor_qos, stamp_to_ns
 from flexarm_ros.sim.discrete import DiscretePlant
 
@@ -409,27 +407,9 @@ class VelocityControllerNode(Node):
             return []
         plants: list[tuple[str, Plant]] = []
         if spec == "family":
-            cfg = read_ros_parameters(default_config_path("plant_sim.yaml"), "plant_sim")
-            model = cfg.get("model", {})
-            try:
-                arm_file = str(model.get("arm_file") or default_config_path("arm.yaml"))
-                family = build_family(
-                    load_arm_parameters(arm_file),
-                    tuple(float(p) for p in model["positions"]),
-                    n_modes=int(model["n_modes"]),
-                    cutoff=float(model["cutoff"]),
-                    damping=float(model["damping"]),
-                    actuator=ActuatorModel(
-                        bandwidth=float(model["actuator_bandwidth"]),
-                        damping=float(model["actuator_damping"]),
-                    ),
-                )
-            except KeyError as err:
-                msg = f"config/plant_sim.yaml lacks the model parameter {err.args[0]!r}."
-                raise ConfigError(msg) from err
             plants = [
-                (f"the ROM at load position {p!r} m", rom.plant)
-                for p, rom in zip(family.positions, family.members(), strict=True)
+                (f"the ROM at load position {plant.metadata['load_position']!r} m", plant)
+                for plant in family_plants(default_config_path("plant_sim.yaml"))
             ]
         else:
             plants = [(f"the plant file {spec!r}", load_plant(spec))]
