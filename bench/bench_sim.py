@@ -16,7 +16,7 @@ executor as ``plant_sim`` but no simulation (``--role pong``), driven by the sam
 controller. Each is run with a controller that reads ``joint_states`` only and with one that
 reads all three published topics (``joint_states``, ``accel``, ``/clock``). Both executors
 are measured: ``rclpy.experimental.EventsExecutor`` (what ``plant_sim``'s ``main()`` uses,
-spun by ``flexarm_ros.nodes.plant_sim.spin_events``) and ``SingleThreadedExecutor``
+spun by ``flexarm_ros.nodes._common.spin_events``) and ``SingleThreadedExecutor``
 (``--role plant_sim_single`` runs the unchanged ``PlantSimNode`` under ``rclpy.spin``).
 The table gives medians over the repeats and, in %, the median ratio of each run to the
 ping-pong run made just before it (paired, so that load changes between repeats cancel).
@@ -296,7 +296,7 @@ def role_pong(topics: int, executor_kind: str) -> None:
     if executor_kind == "events":  # spun exactly as plant_sim's main() does
         from rclpy.signals import SignalHandlerOptions
 
-        from flexarm_ros.nodes.plant_sim import spin_events
+        from flexarm_ros.nodes._common import spin_events
 
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     else:

@@ -25,6 +25,9 @@ velocity_controller:
 excitation:
   ros__parameters:
     reliable_sensors: true          # lock-step: the excitation must see every sample
+    lead_samples: 200               # values published 40 ms of sim time ahead: the controller
+                                    # finds them buffered, so the excitation is off the loop's
+                                    # critical path (plant_sim -> controller -> plant_sim)
     band_hz: [2.0, 2490.0]          # [Hz] up to just below Nyquist (2500 Hz): the tuner's discrete
                                     # Nyquist test needs the FRF up to pi/T; arm modes ~45, ~265 Hz,
                                     # coupling 420 Hz
@@ -44,6 +47,18 @@ tuner:
 recorder:
   ros__parameters:
     storage: mcap
+    topics:                         # config/recorder.yaml's list without /clock: in lock-step
+      - joint_states                # the sample stamps are the simulated time, and a /clock
+      - accel                       # message per sample would cost the loop time
+      - torque_cmd
+      - velocity_setpoint
+      - excitation/signal
+      - excitation/design
+      - velocity_controller/state
+      - frf_estimator/frf
+      - tuner/result
+      - plant_sim/status
+      - /parameter_events
 flexarm_demo:
   ros__parameters:
     load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)

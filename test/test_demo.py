@@ -109,7 +109,13 @@ def test_demo_completes_and_report_agrees_with_summary(demo_run) -> None:  # noq
     assert f"kp = {summary['kp']:.6g}" in proc.stdout
     assert f"e_rms {summary['e_rms']:.3g}" in proc.stdout
     assert (out / "report" / "report.html").stat().st_size > 10_000
-    assert summary["wall_seconds"] < 600.0
+    # The 10-minute target is measured by bench/bench_demo.py, not asserted here (a loaded CI
+    # machine is slower); the summary must account for the wall time by stage.
+    stages = summary["stage_seconds"]
+    assert {"start nodes", "identification", "tuning", "validation", "analysis of the bag"} <= set(
+        stages), stages
+    assert 0.0 < sum(stages.values()) <= summary["wall_seconds"] + 0.5
+    assert sum(stages.values()) > 0.9 * summary["wall_seconds"], (stages, summary["wall_seconds"])
     idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
     assert sorted(round(e["load_position"], 3) for e in idents) == [0.18, 0.185, 0.19, 0.195, 0.2]
 

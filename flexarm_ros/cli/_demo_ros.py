@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,7 +41,9 @@ class Orchestrator:
     def __init__(self, graph: NodeGraph, stages: Any) -> None:  # noqa: ANN401
         self.graph = graph
         self.stages = stages
-        rclpy.init()
+        # No rclpy signal handler: Ctrl-C must raise KeyboardInterrupt in the demo (which then
+        # stops the recorder over its service), not shut the context down under it.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("flexarm_demo")
         self.status: dict[str, dict[str, Any]] = {}
         self.tuner_result: dict[str, Any] | None = None
@@ -204,6 +207,7 @@ class Orchestrator:
         step_amplitude = float(settings.get("step_amplitude", 10.0))
         step_duration = float(settings.get("step_duration", 0.6))
         dist_amplitude = float(settings.get("disturbance_amplitude", 1.0))
+        self.set_params("velocity_controller", {"state.publish_every": 1})
         t_step = self.sim_time() + settle
         self.set_params("velocity_controller", {"reference.profile": "step",
                                                 "reference.step_time": t_step,
@@ -221,6 +225,10 @@ class Orchestrator:
 
     def run_workflow(self, out: Path, positions: list[float], settings: dict[str, Any]) -> dict[str, Any]:
         self.stages.begin("identification")
+        # The FRFs need joint_states, accel and excitation/signal only: the controller's
+        # per-sample ~/state record (a message per sample to the recorder, on the lock-step
+        # loop's critical path) is switched off until the validation, which needs it.
+        self.set_params("velocity_controller", {"state.publish_every": 0})
         files = [self.identify(out, p, float(settings.get("identification_timeout", 600.0)))
                  for p in positions]
         self.stages.begin("tuning")

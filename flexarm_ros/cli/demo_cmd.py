@@ -61,6 +61,10 @@ def add_parser(subparsers: Any) -> None:  # noqa: ANN401 - argparse's private ty
     parser.set_defaults(func=run)
 
 
+#: ``nice`` increment of the nodes off the lock-step loop's critical path.
+NICE_READERS = 5
+
+
 class _Stages:
     """Wall time per stage, printed as it goes."""
 
@@ -116,6 +120,18 @@ def run(args: argparse.Namespace) -> int:
         return 1
     env = graph_env(domain)
     import os
+    import signal
+
+    # Ctrl-C and SIGTERM both end the demo through the KeyboardInterrupt path below (stop
+    # every node, keep the bag), also when SIGINT was ignored at start (a background job of a
+    # non-interactive shell inherits SIGINT ignored).
+    def interrupt(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal API
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, interrupt)
+
+    from rclpy.executors import ExternalShutdownException
 
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     graph = NodeGraph(config_dir=config_dir, log_dir=out / "logs", env=env,
@@ -131,9 +147,12 @@ def run(args: argparse.Namespace) -> int:
         graph.start("plant_sim", "-p", f"timing_mode:={timing}",
                     "-p", f"load_position:={positions[0]}")
         graph.start("velocity_controller", "-r", "torque_offset:=excitation/signal")
-        graph.start("excitation")
-        graph.start("frf_estimator")
-        graph.start("recorder", "-p", f"output:={out / 'bag'}")
+        # The lock-step loop's critical path is plant_sim -> velocity_controller -> plant_sim;
+        # the nodes that only read its samples (the excitation publishes lead_samples ahead)
+        # run at a lower priority so that on two cores they do not delay it.
+        graph.start("excitation", nice=NICE_READERS)
+        graph.start("frf_estimator", nice=NICE_READERS)
+        graph.start("recorder", "-p", f"output:={out / 'bag'}", nice=NICE_READERS)
         from flexarm_ros.cli._demo_ros import Orchestrator
 
         orchestrator = Orchestrator(graph, stages)
@@ -162,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
         _print_summary(summary)
         code = 0
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         stages.say("interrupted: stopping every node (the bag is kept)")
         code = 130
     except (GraphError, DemoError, FlexarmError) as err:

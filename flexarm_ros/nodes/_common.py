@@ -6,9 +6,13 @@ This is the only place where arrays and messages are converted into each other.
 from __future__ import annotations
 
 import math
-from typing import Any
+import sys
+from collections.abc import Callable
+from typing import Any, Literal
 
+import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
     HistoryPolicy,
@@ -21,7 +25,9 @@ __all__ = [
     "MOTOR_JOINT",
     "command_qos",
     "declare",
+    "run_node",
     "sensor_qos",
+    "spin_events",
     "stamp_to_ns",
 ]
 
@@ -88,3 +94,86 @@ def declare(
 def stamp_to_ns(stamp: Any) -> int:
     """builtin_interfaces/Time → integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def spin_events(node: Node) -> None:
+    """Spin ``node`` with ``rclpy.experimental.EventsExecutor`` until SIGINT/SIGTERM or shutdown.
+
+    The EventsExecutor runs a lock-step loop 2-3x faster than ``rclpy.spin``'s
+    SingleThreadedExecutor (bench/bench_sim.py): the latter rebuilds its wait set in Python
+    on every wake-up, which costs milliseconds per sample in a node with many entities. Two quirks of the rclpy 7.1.x wheels are handled
+    here: its ``spin()`` and ``spin_until_future_complete`` without a timeout never run timers
+    and do not return on shutdown (so it is spun in slices with a timeout), and a
+    KeyboardInterrupt raised inside a callback run by it is logged as a fatal callback error
+    (so SIGINT/SIGTERM only complete a future that ends the spin; install this with
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``).
+    """
+    import signal
+
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    stop = Future()
+
+    def request_stop(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal API
+        if not stop.done():
+            stop.set_result(signum)
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while rclpy.ok(context=node.context) and not stop.done():
+            executor.spin_until_future_complete(stop, timeout_sec=0.5)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        executor.shutdown(timeout_sec=1.0)
+
+
+def run_node(
+    factory: Callable[[], Node],
+    name: str,
+    args: list[str] | None = None,
+    *,
+    executor: Literal["events", "single"] = "events",
+) -> None:
+    """The ``main()`` of every node: init, build, spin until Ctrl-C/SIGTERM, destroy, shut down.
+
+    ``executor="events"`` spins with :func:`spin_events` (per-sample nodes);
+    ``"single"`` with ``rclpy.spin`` (the tuner, whose coroutine service callback awaits
+    parameter-client futures). A :class:`~flexarm_ros.errors.FlexarmError` raised while the node
+    is built (bad parameters, unreadable files) is printed as ``ERROR: <name> cannot start: ...``
+    and ends the process with exit code 2. ``destroy_node`` always runs, so nodes release what
+    they hold there (the recorder closes its bag, the drive bridge disables the drive).
+    """
+    from flexarm_ros.errors import FlexarmError  # noqa: PLC0415 - keep this module light
+
+    if executor == "events":
+        from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    else:
+        rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        if executor == "events":
+            spin_events(node)
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FlexarmError as err:
+        what = "cannot start" if node is None else "stopped"
+        sys.stderr.write(f"ERROR: {name} {what}: {err}\n")
+        raise SystemExit(2) from err
+    except RuntimeError:
+        # SIGINT shuts the context down (rclpy's handler); an executor already waiting may then
+        # fail with RCLError ("context is not valid") instead of ExternalShutdownException.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -40,13 +40,10 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -69,7 +66,7 @@ from flexarm_ros.io.cia402 import (
     WatchdogConfig,
     parse_object_address,
 )
-from flexarm_ros.nodes._common import ACCEL_FRAME, MOTOR_JOINT, declare, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import ACCEL_FRAME, MOTOR_JOINT, declare, run_node, sensor_qos, stamp_to_ns
 
 __all__ = ["DriveBridgeNode", "main"]
 
@@ -346,20 +343,7 @@ class DriveBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros drive_bridge``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DriveBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        print(f"ERROR: drive_bridge cannot start: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(DriveBridgeNode, "drive_bridge", args)
 
 
 if __name__ == "__main__":

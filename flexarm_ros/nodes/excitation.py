@@ -64,10 +64,8 @@ import json
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -83,7 +81,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
-from flexarm_ros.nodes._common import command_qos, declare, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import command_qos, declare, run_node, sensor_qos, stamp_to_ns
 
 __all__ = [
     "DESIGN_PARAMETERS",
@@ -546,22 +544,7 @@ class ExcitationNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros excitation``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ExcitationNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        import sys  # noqa: PLC0415
-
-        print(f"ERROR: excitation cannot start: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ExcitationNode, "excitation", args)
 
 
 if __name__ == "__main__":

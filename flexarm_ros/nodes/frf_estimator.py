@@ -76,9 +76,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -96,7 +94,7 @@ from std_srvs.srv import Trigger
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import FrfEstimate, MultisineDesign, StreamingFrf
 from flexarm_ros.io.frf_file import save_frf
-from flexarm_ros.nodes._common import declare, stamp_to_ns
+from flexarm_ros.nodes._common import declare, run_node, stamp_to_ns
 from flexarm_ros.nodes.excitation import design_qos
 
 __all__ = [
@@ -721,22 +719,7 @@ def _finite(value: float) -> float | None:
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros frf_estimator``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FrfEstimatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        import sys  # noqa: PLC0415
-
-        print(f"ERROR: frf_estimator cannot start: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(FrfEstimatorNode, "frf_estimator", args)
 
 
 if __name__ == "__main__":

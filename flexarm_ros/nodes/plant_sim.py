@@ -42,9 +42,7 @@ import math
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -61,13 +59,14 @@ from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
     declare,
+    run_node,
     sensor_qos,
     stamp_to_ns,
 )
 from rclpy.qos import qos_profile_sensor_data
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
-__all__ = ["PlantSimNode", "main", "spin_events"]
+__all__ = ["PlantSimNode", "main"]
 
 
 class PlantSimNode(Node):
@@ -328,60 +327,9 @@ class PlantSimNode(Node):
         self._pub_status.publish(String(data=json.dumps(status)))
 
 
-def spin_events(node: Node) -> None:
-    """Spin ``node`` with ``rclpy.experimental.EventsExecutor`` until SIGINT/SIGTERM or shutdown.
-
-    The EventsExecutor runs the lock-step loop 2-3x faster than ``rclpy.spin``'s
-    SingleThreadedExecutor (bench/bench_sim.py). Two quirks of the rclpy 7.1.x wheels are handled
-    here: its ``spin()`` and ``spin_until_future_complete`` without a timeout never run timers
-    and do not return on shutdown (so it is spun in slices with a timeout), and a
-    KeyboardInterrupt raised inside a callback run by it is logged as a fatal callback error
-    (so SIGINT/SIGTERM only complete a future that ends the spin; install this with
-    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``).
-    """
-    import signal
-
-    from rclpy.experimental import EventsExecutor
-    from rclpy.task import Future
-
-    stop = Future()
-
-    def request_stop(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal API
-        if not stop.done():
-            stop.set_result(signum)
-
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        while rclpy.ok(context=node.context) and not stop.done():
-            executor.spin_until_future_complete(stop, timeout_sec=0.5)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        executor.shutdown(timeout_sec=1.0)
-
-
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros plant_sim``."""
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = PlantSimNode()
-        spin_events(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        import sys
-
-        print(f"ERROR: plant_sim cannot start: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlantSimNode, "plant_sim", args)
 
 
 if __name__ == "__main__":

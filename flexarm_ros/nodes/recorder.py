@@ -15,7 +15,7 @@ else volatile; keep last ``qos_depth``. A later publisher that offers best effor
 subscription makes the node re-subscribe best effort (else it would never connect).
 Subscriptions are raw (``raw=True``): the CDR bytes are written without deserialisation; the log
 time is the node clock at reception (``use_sim_time`` honoured), the publish time the DDS source
-timestamp.
+timestamp (the reception time under the EventsExecutor of ``main()``, see Throughput).
 
 Crash safety
 ------------
@@ -29,8 +29,14 @@ flushed in ``~/status`` was read back.
 
 Throughput
 ----------
-A subscription callback also takes the messages already queued on its subscription
-(``drain_limit``), so bursts cost one executor round. Measured here: ``joint_states`` + ``accel``
+Under ``rclpy.spin``'s SingleThreadedExecutor a subscription callback also takes the messages
+already queued on its subscription (``drain_limit``), so bursts cost one executor round. The
+node's ``main()`` spins it with the EventsExecutor instead (``RecorderNode(message_info=False)``),
+which costs less per message than a SingleThreadedExecutor round: it queues one event per
+message and takes each message itself, so there the callback writes one message and returns.
+That executor (rclpy 7.1 wheels) cannot call callbacks that take message info
+("SystemError: null argument to internal routine"), so under it the publish time written is
+the reception time, not the DDS source timestamp. Measured here: ``joint_states`` + ``accel``
 at 5 kHz each (best effort, 10 000 messages/s) recorded 99.5 % / 99.99 % of the messages with
 about half a core; at 2 kHz each from reliable publishers with a history deeper than the burst
 (depth 2000), 100 %. A reliable publisher's keep-last history must hold a burst: with depth
@@ -56,9 +62,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -80,7 +84,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import FlexarmError
 from flexarm_ros.io.bags import BagWriter, find_msgdef
-from flexarm_ros.nodes._common import declare
+from flexarm_ros.nodes._common import declare, run_node
 
 __all__ = ["DEFAULT_TOPICS", "RecorderNode", "main", "offered_qos"]
 
@@ -130,8 +134,11 @@ def _message_class(msgtype: str) -> Any:  # noqa: ANN401 - a generated message c
 class RecorderNode(Node):
     """Record the configured topics to a rosbag2 bag (see the module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:  # noqa: ANN401 - rclpy Node keyword arguments
+    def __init__(self, *, message_info: bool = True, **kwargs: Any) -> None:  # noqa: ANN401
+        """``message_info``: subscribe with message info (DDS source timestamps as publish times)
+        and drain queues in the callback, for ``rclpy.spin``; False for the EventsExecutor."""
         super().__init__("recorder", **kwargs)
+        self.message_info = message_info
         self._declare_parameters()
         self._wanted = {self._resolve(t): t for t in self.topics}
         self._fixed_types = {}
@@ -209,6 +216,8 @@ class RecorderNode(Node):
             "Queued messages taken per wake-up of a subscription (1 = one per executor round).",
             read_only=True, low=1, high=1_000_000,
         ))
+        # Draining and message info need the SingleThreadedExecutor (see the module docstring).
+        self._drain = self.drain_limit > 1 and self.message_info
         self.fsync = bool(declare(self, "fsync", False,
                                   "fsync at every flush (survive power loss).", read_only=True))
         if self.storage not in ("mcap", "sqlite3"):
@@ -276,7 +285,7 @@ class RecorderNode(Node):
             topic, msgtype, offered_qos=qos, msgdef=msgdef, rihs01=rihs01
         )
 
-    def _on_message(self, topic: str, data: bytes, info: Any) -> None:  # noqa: ANN401
+    def _on_message(self, topic: str, data: bytes, info: Any = None) -> None:  # noqa: ANN401
         """Write the message, then drain what else is queued on the subscription.
 
         Taking the queued messages directly (``Subscription.handle.take_message``, what the
@@ -285,7 +294,7 @@ class RecorderNode(Node):
         """
         writer = self._writer
         tid = self._ids.get(topic)
-        sub = self._subs[topic][0] if topic in self._subs else None
+        sub = self._subs[topic][0] if topic in self._subs and self._drain else None
         clock = self.get_clock()
         for _ in range(self.drain_limit):
             if writer is not None and tid is not None:
@@ -299,6 +308,9 @@ class RecorderNode(Node):
             if taken is None:
                 return
             data, info = taken
+
+    def _on_message_only(self, topic: str, data: bytes) -> None:
+        self._on_message(topic, data, None)
 
     def _flush(self) -> None:
         if self._writer is None:
@@ -371,7 +383,10 @@ class RecorderNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
             liveliness=LivelinessPolicy.AUTOMATIC,
         )
-        callback = functools.partial(self._on_message, topic)
+        if self.message_info:
+            callback = functools.partial(self._on_message, topic)
+        else:  # a one-argument callback: the EventsExecutor of rclpy 7.1 passes no message info
+            callback = functools.partial(self._on_message_only, topic)
         sub = self.create_subscription(cls, topic, callback, qos, raw=True)
         self._subs[topic] = (sub, msgtype, reliability, offered)
         self._skipped.pop(topic, None)
@@ -449,22 +464,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros recorder``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        import sys  # noqa: PLC0415
-
-        print(f"ERROR: recorder cannot start: {err}", file=sys.stderr)
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(functools.partial(RecorderNode, message_info=False), "recorder", args)
 
 
 if __name__ == "__main__":

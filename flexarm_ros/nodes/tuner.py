@@ -54,18 +54,15 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 import traceback
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -90,7 +87,7 @@ from flexarm_ros.control.tuning import (
 )
 from flexarm_ros.errors import ConfigError, FlexarmError
 from flexarm_ros.io.frf_file import FrfFlag
-from flexarm_ros.nodes._common import declare
+from flexarm_ros.nodes._common import declare, run_node
 
 __all__ = ["RESULT_PARAMETERS", "TunerNode", "decode_frf_message", "main"]
 
@@ -527,20 +524,7 @@ def _nan(value: float | None) -> float:
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros tuner``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TunerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        sys.stderr.write(f"ERROR: tuner cannot start: {err}\n")
-        raise SystemExit(2) from err
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(TunerNode, "tuner", args, executor="single")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ Topics (all relative, SI units)
     Velocity set-point [rad/s], the latest value is used from the next sample on (used when
     ``reference.profile`` is ``"topic"``). Unstamped on purpose: a set-point is a level held
     until changed; sample-exact references come from the built-in profile (below).
-``torque_offset`` (sensor_msgs/JointState, subscribed; reliable ``command_qos()``)
+``torque_offset`` (sensor_msgs/JointState, subscribed; reliable, keep last 1000)
     Additive torque at the controller output (excitation / input disturbance, sec. 3.8):
     effort[0] [N m]; ``header.stamp`` = stamp of the sample it belongs to (the ``joint_states``
     stamp). Remap it onto ``excitation/signal`` for closed-loop excitation. Matching of the
@@ -28,9 +28,15 @@ Topics (all relative, SI units)
     * ``true``: the value *stamped* with sample k's stamp is applied. Values may arrive before
       or after the sample (they are buffered by stamp); when the topic has a publisher and the
       value has not arrived, the computation of sample k waits for it for at most
-      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. In lock-step
-      (the plant waits for the command) the offset stamped k is therefore applied at sample k
-      exactly. Values stamped before the current sample are dropped (counted stale).
+      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. It waits only
+      while the source runs in step: when the newest value received is stamped k - 1 (a
+      source answering each sample) or later but before k. Before the source has reached
+      sample k - 1 (not started, or started after the samples), or when a value stamped after
+      k already arrived (so k's was lost: the reliable stream is delivered in order), 0 is
+      applied at once (counted as ``additive_unsynced``) instead of waiting a timeout per
+      sample. In lock-step (the plant waits for
+      the command) the offset stamped k is therefore applied at sample k exactly once the
+      stream runs. Values stamped before the current sample are dropped (counted stale).
 
 ``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``)
     name ``[motor_joint]``, effort[0] = ``u[k] + d[k]`` [N m] (controller output after its
@@ -98,16 +104,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -128,7 +131,7 @@ from flexarm_ros.control.velocity_controller import (
 )
 from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
 from flexarm_ros.model.plant import Plant, load_plant
-from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, run_node, sensor_qos, stamp_to_ns
 from flexarm_ros.sim.discrete import DiscretePlant
 
 if TYPE_CHECKING:
@@ -267,6 +270,7 @@ class VelocityControllerNode(Node):
         self.rejected_samples = 0
         self.rejected_setpoints = 0
         self.additive_misses = 0
+        self.additive_unsynced = 0
         self.additive_stale = 0
         self.rejected_offsets = 0
         self.watchdog_trips = 0
@@ -274,6 +278,8 @@ class VelocityControllerNode(Node):
         self._offset_latest = 0.0
         self._offsets: dict[int, float] = {}
         self._last_done_ns = -1
+        self._newest_offset_ns = -(2**62)  # newest stamp of a torque_offset received
+        self._sample_ns = round(1e9 / self.sample_rate)
         self._pending: tuple[Time, int, float, float] | None = None  # stamp, ns, y, wall t
         self._latest: tuple[Time, int, float] | None = None  # timer mode: stamp, ns, y
         self._last_sample_wall: float | None = None
@@ -299,8 +305,11 @@ class VelocityControllerNode(Node):
             sensor_qos(bool(self._param("reliable_sensors"))),
         )
         self.create_subscription(Float64, "velocity_setpoint", self._on_setpoint, command_qos())
+        # Deep history: a synchronous source publishes values ahead of their samples (the
+        # excitation's lead_samples, in a burst at its first sample); keep-last 10 would drop
+        # all but the newest of a burst.
         offset_sub = self.create_subscription(
-            JointState, "torque_offset", self._on_offset, command_qos()
+            JointState, "torque_offset", self._on_offset, sensor_qos(reliable=True)
         )
         # The resolved (remapped) name: count_publishers() does not apply remap rules.
         self._offset_topic = offset_sub.topic_name
@@ -533,6 +542,7 @@ class VelocityControllerNode(Node):
         if not self.synchronous:
             return
         ns = stamp_to_ns(msg.header.stamp)
+        self._newest_offset_ns = max(self._newest_offset_ns, ns)
         if ns <= self._last_done_ns:
             self.additive_stale += 1
             return
@@ -566,9 +576,15 @@ class VelocityControllerNode(Node):
         offset = self._offsets.pop(ns, None)
         if offset is not None:
             self._complete(stamp, ns, y, offset)
-        elif self.count_publishers(self._offset_topic) > 0:
+        elif (ns - self._sample_ns <= self._newest_offset_ns < ns
+              and self.count_publishers(self._offset_topic) > 0):
             self._pending = (stamp, ns, y, time.monotonic())
         else:
+            # Not waiting: the source has not reached the previous sample yet (not started,
+            # or started after the samples), or a later value already arrived so this one
+            # was lost (a reliable stream is delivered in order); waiting would cost a
+            # timeout per sample.
+            self.additive_unsynced += 1
             self._complete(stamp, ns, y, 0.0)
 
     def _check_pending(self) -> None:
@@ -693,6 +709,7 @@ class VelocityControllerNode(Node):
             "held": self._tripped,
             "watchdog_trips": self.watchdog_trips,
             "additive_misses": self.additive_misses,
+            "additive_unsynced": self.additive_unsynced,
             "additive_stale": self.additive_stale,
             "rejected_offsets": self.rejected_offsets,
             "rejected_samples": self.rejected_samples,
@@ -705,25 +722,7 @@ class VelocityControllerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run flexarm_ros velocity_controller``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = VelocityControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlexarmError as err:
-        sys.stderr.write(f"ERROR: velocity_controller cannot start: {err}\n")
-        raise SystemExit(2) from err
-    except RuntimeError:
-        # SIGINT shuts the context down; an executor already waiting may then fail with
-        # RCLError ("context is not valid") instead of ExternalShutdownException.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(VelocityControllerNode, "velocity_controller", args)
 
 
 if __name__ == "__main__":

@@ -14,13 +14,7 @@ DEFAULT_EDS
 
 from __future__ import annotations
 
-from flexarm_ros.testing.cia402_emulator import (
-    DEFAULT_EDS,
-    EmulatedDrive,
-    SyncRecord,
-    drive_transition,
-    statusword_for,
-)
+from typing import Any
 
 __all__ = [
     "DEFAULT_EDS",
@@ -29,3 +23,14 @@ __all__ = [
     "drive_transition",
     "statusword_for",
 ]
+
+
+def __getattr__(name: str) -> Any:  # noqa: ANN401
+    # Lazy: ``python -m flexarm_ros.testing.cia402_emulator`` imports this package first, and
+    # an eager import of the module here would make runpy warn that it is already imported.
+    if name in __all__:
+        from flexarm_ros.testing import cia402_emulator  # noqa: PLC0415
+
+        return getattr(cia402_emulator, name)
+    msg = f"module {__name__!r} has no attribute {name!r}"
+    raise AttributeError(msg)

@@ -445,8 +445,12 @@ def _build_simulator(args: argparse.Namespace) -> PlantSimulator:
     from flexarm_ros.sim.plant_simulator import Realism
 
     sample_time = 1.0 / args.sample_rate
+    # Sensor noise of the emulated drive (before its quantisation to drive units); the drive's
+    # encoder resolution is its position unit, so the simulator's own encoder model stays off.
+    realism = Realism(velocity_noise_std=args.velocity_noise_std,
+                      accel_noise_std=args.accel_noise_std, seed=args.seed)
     if args.plant_file:
-        return PlantSimulator(load_plant(args.plant_file), sample_time, realism=Realism())
+        return PlantSimulator(load_plant(args.plant_file), sample_time, realism=realism)
     from flexarm_ros.cli.paths import default_config_path
     from flexarm_ros.model.arm import load_arm_parameters
     from flexarm_ros.model.family import build_family
@@ -460,7 +464,7 @@ def _build_simulator(args: argparse.Namespace) -> PlantSimulator:
         damping=0.015,
         actuator=ActuatorModel(bandwidth=2.0 * math.pi * 800.0, damping=0.7),
     )
-    return PlantSimulator(family, sample_time, load_position=args.load_position, realism=Realism())
+    return PlantSimulator(family, sample_time, load_position=args.load_position, realism=realism)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -479,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--velocity-unit", type=float, default=DriveScaling.velocity_unit, help="[rad/s]")
     parser.add_argument("--rated-torque", type=float, default=DriveScaling.rated_torque, help="[N m]")
     parser.add_argument("--accel-unit", type=float, default=DriveScaling.accel_unit, help="[m/s^2]")
+    parser.add_argument("--velocity-noise-std", type=float, default=0.0, help="[rad/s]")
+    parser.add_argument("--accel-noise-std", type=float, default=0.0, help="[m/s^2]")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     units = DriveScaling(args.counts_per_rev, args.velocity_unit, args.rated_torque, args.accel_unit)

@@ -6,9 +6,10 @@ the bridge and the emulated drive (``python -m flexarm_ros.testing.cia402_emulat
 ``udp_multicast`` bus on the loopback (a random port per test, so runs do not hear each other).
 The node runs unchanged, with no test-only code path.
 
-The velocity_controller node does not exist yet: the PI velocity loop is closed in this process
-on the bridge's topics and compared with PlantSimulator directly (see test/io/test_cia402.py for
-the derivation of the quantisation bound).
+Here the PI velocity loop is closed in this process on the bridge's topics and compared with
+PlantSimulator directly (see test/io/test_cia402.py for the derivation of the quantisation
+bound); test_bridge_vs_plant_sim.py runs the velocity_controller, excitation and frf_estimator
+nodes against the bridge and against plant_sim.
 """
 
 from __future__ import annotations

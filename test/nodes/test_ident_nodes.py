@@ -252,7 +252,8 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     plant = _plant()
     offline = simulate_closed_loop(plant, _controller_design(), np.zeros(total), torque=r)
     scale = np.max(np.abs(vel))
-    assert np.max(np.abs(vel - offline.measurement)) <= 1e-9 * scale
+    assert np.max(np.abs(vel - offline.measurement)) <= 1e-9 * scale, (
+        last(vc_status), np.flatnonzero(np.abs(vel - offline.measurement) > 1e-9 * scale)[:5])
     assert np.max(np.abs(u - offline.torque)) <= 1e-9 * np.max(np.abs(u))
     assert np.max(np.abs(u)) < 2.0  # linear: far from the 14.4 N m drive limit
 
