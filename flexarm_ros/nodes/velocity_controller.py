@@ -28,13 +28,11 @@ Topics (all relative, SI units)
     * ``true``: the value *stamped* with sample k's stamp is applied. Values may arrive before
       or after the sample (they are buffered by stamp); when the topic has a publisher and the
       value has not arrived, the computation of sample k waits for it for at most
-      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. It waits only
-      while the source runs in step: when the newest value received is stamped k - 1 (a
-      source answering each sample) or later but before k. Before the source has reached
-      sample k - 1 (not started, or started after the samples), or when a value stamped after
-      k already arrived (so k's was lost: the reliable stream is delivered in order), 0 is
-      applied at once (counted as ``additive_unsynced``) instead of waiting a timeout per
-      sample. In lock-step (the plant waits for
+      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. When a value
+      stamped after k arrives (or had arrived) first, k's value was lost (the reliable stream
+      is delivered in order: e.g. a source that started after the samples and lost the first
+      burst of its ``lead_samples``): 0 is applied at once (counted as
+      ``additive_unsynced``) instead of waiting a timeout per sample. In lock-step (the plant waits for
       the command) the offset stamped k is therefore applied at sample k exactly once the
       stream runs. Values stamped before the current sample are dropped (counted stale).
 
@@ -279,7 +277,6 @@ class VelocityControllerNode(Node):
         self._offsets: dict[int, float] = {}
         self._last_done_ns = -1
         self._newest_offset_ns = -(2**62)  # newest stamp of a torque_offset received
-        self._sample_ns = round(1e9 / self.sample_rate)
         self._pending: tuple[Time, int, float, float] | None = None  # stamp, ns, y, wall t
         self._latest: tuple[Time, int, float] | None = None  # timer mode: stamp, ns, y
         self._last_sample_wall: float | None = None
@@ -553,6 +550,11 @@ class VelocityControllerNode(Node):
         if pending is not None and pending[1] == ns:
             self._pending = None
             self._complete(pending[0], ns, pending[2], self._offsets.pop(ns))
+        elif pending is not None and ns > pending[1]:
+            # A later value came first: the waiting sample's value was lost; stop waiting.
+            self._pending = None
+            self.additive_unsynced += 1
+            self._complete(pending[0], pending[1], pending[2], 0.0)
 
     def _on_joint_states(self, msg: JointState) -> None:
         if not msg.velocity:
@@ -576,14 +578,12 @@ class VelocityControllerNode(Node):
         offset = self._offsets.pop(ns, None)
         if offset is not None:
             self._complete(stamp, ns, y, offset)
-        elif (ns - self._sample_ns <= self._newest_offset_ns < ns
-              and self.count_publishers(self._offset_topic) > 0):
+        elif self._newest_offset_ns < ns and self.count_publishers(self._offset_topic) > 0:
             self._pending = (stamp, ns, y, time.monotonic())
         else:
-            # Not waiting: the source has not reached the previous sample yet (not started,
-            # or started after the samples), or a later value already arrived so this one
-            # was lost (a reliable stream is delivered in order); waiting would cost a
-            # timeout per sample.
+            # Not waiting: no source, or a value stamped after this sample already arrived,
+            # so this sample's value was lost (a reliable stream is delivered in order) and
+            # waiting would cost a timeout per sample.
             self.additive_unsynced += 1
             self._complete(stamp, ns, y, 0.0)
 
