@@ -77,7 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     loop_seconds = stages["identification"] + stages["validation"]
     rate = samples / loop_seconds
     baseline = statistics.mean([before, after])
-    rows = [(f"stage: {name}", f"{sec:.1f} s") for name, sec in stages.items()]
+    order = ["start nodes", "identification", "tuning", "validation", "stop nodes",
+             "analysis of the bag"]  # summary.json's keys are sorted; print them as they ran
+    names = [n for n in order if n in stages] + [n for n in stages if n not in order]
+    rows = [(f"stage: {name}", f"{stages[name]:.1f} s") for name in names]
     rows += [
         ("demo wall time (summary)", f"{summary['wall_seconds']:.1f} s"),
         ("demo process wall time", f"{wall:.1f} s"),

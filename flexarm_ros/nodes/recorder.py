@@ -36,7 +36,8 @@ which costs less per message than a SingleThreadedExecutor round: it queues one 
 message and takes each message itself, so there the callback writes one message and returns.
 That executor (rclpy 7.1 wheels) cannot call callbacks that take message info
 ("SystemError: null argument to internal routine"), so under it the publish time written is
-the reception time, not the DDS source timestamp. Measured here: ``joint_states`` + ``accel``
+the reception time, not the DDS source timestamp. Measured here (under ``rclpy.spin`` with
+draining, before ``main()`` moved to the EventsExecutor): ``joint_states`` + ``accel``
 at 5 kHz each (best effort, 10 000 messages/s) recorded 99.5 % / 99.99 % of the messages with
 about half a core; at 2 kHz each from reliable publishers with a history deeper than the burst
 (depth 2000), 100 %. A reliable publisher's keep-last history must hold a burst: with depth
