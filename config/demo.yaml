@@ -64,8 +64,12 @@ flexarm_demo:
     load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)
     start_timeout: 90.0             # [s] wall time for the nodes to come up
     identification_timeout: 600.0   # [s] wall time per load position
-    settle_time: 0.5                # [s] sim time before each validation step
+    settle_time: 0.5                # [s] sim time before the velocity step
     step_amplitude: 10.0            # [rad/s] velocity step
     step_duration: 4.0              # [s] sim time recorded after each step (the tuned loop
-                                    # settles to 2 % in about 3.3 s)
+                                    # settles to 2 % in about 4.2 s)
+    disturbance_settle_time: 4.0    # [s] sim time after the step's record before the
+                                    # disturbance: its offline prediction starts from
+                                    # equilibrium, and 4.5 s after the step the loop still
+                                    # rings by 0.17 rad/s pk-pk (8 s after: 0.005)
     disturbance_amplitude: 1.0      # [N m] input-disturbance step (7 % of the 14.4 N m peak)

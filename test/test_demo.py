@@ -118,6 +118,14 @@ def test_demo_completes_and_report_agrees_with_summary(demo_run) -> None:  # noq
     assert sum(stages.values()) > 0.9 * summary["wall_seconds"], (stages, summary["wall_seconds"])
     idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
     assert sorted(round(e["load_position"], 3) for e in idents) == [0.18, 0.185, 0.19, 0.195, 0.2]
+    # the tuner's gains reached the controller as one parameter event, P and I together
+    from flexarm_ros.io.bags import read_bag
+
+    events = read_bag(out / "bag", ["/parameter_events"])["/parameter_events"].fields["messages"]
+    gains = [{p.name: p.value.double_value for p in m.changed_parameters} for m in events
+             if m.node == "/velocity_controller"
+             and {"gains.p", "gains.i"} & {p.name for p in m.changed_parameters}]
+    assert gains == [{"gains.p": summary["kp"], "gains.i": summary["ki"]}], gains
 
 
 def test_demo_gains_meet_ms_on_all_roms(demo_run) -> None:  # noqa: ANN001
@@ -138,6 +146,8 @@ def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001
     summary = json.loads((out / "summary.json").read_text())
     assert summary["e_rms"] < 5.0 * NOISE_STD, summary
     assert summary["step"]["load_position"] == pytest.approx(0.2)
+    # the disturbance test starts once the step's ringing has died out (disturbance_settle_time)
+    assert summary["disturbance"]["e_rms"] < 5.0 * NOISE_STD, summary["disturbance"]
 
 
 def test_killing_plant_sim_ends_demo_cleanly(tmp_path: Path) -> None:
@@ -234,8 +244,15 @@ def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path:
     from flexarm_ros.io.bags import read_bag
 
     bag = read_bag(tmp_path / "bag")
-    state = bag["/velocity_controller/state"]
-    names = list(state.fields["name"])
-    kp = state.fields["position"][:, names.index("kp")]
-    ki = state.fields["position"][:, names.index("ki")]
-    assert np.all(kp == 0.05) and np.all(ki == 0.02), "the controller left its starting gains"
+    # Every parameter change of the controller is in /parameter_events (recorded from the
+    # start; the finished demo's bag has the tuner's gains.p/gains.i there): none of gains.
+    events = bag["/parameter_events"].fields["messages"]
+    changed = {p.name for m in events if m.node == "/velocity_controller"
+               for p in m.changed_parameters}
+    assert not changed & {"gains.p", "gains.i"}, changed
+    if "/velocity_controller/state" in bag:  # (the per-sample record is off while identifying)
+        state = bag["/velocity_controller/state"]
+        names = list(state.fields["name"])
+        kp = state.fields["position"][:, names.index("kp")]
+        ki = state.fields["position"][:, names.index("ki")]
+        assert np.all(kp == 0.05) and np.all(ki == 0.02), "the controller left its starting gains"

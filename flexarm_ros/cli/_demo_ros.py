@@ -214,7 +214,7 @@ class Orchestrator:
                                                 "reference.amplitude": step_amplitude})
         self.stages.say(f"velocity step of {step_amplitude:g} rad/s at sim time {t_step:.3f} s")
         self.wait_sim_time(t_step + step_duration, 600.0)
-        t_dist = self.sim_time() + settle
+        t_dist = self.sim_time() + float(settings.get("disturbance_settle_time", settle))
         self.set_params("velocity_controller", {"disturbance.profile": "step",
                                                 "disturbance.step_time": t_dist,
                                                 "disturbance.amplitude": dist_amplitude})
@@ -227,7 +227,9 @@ class Orchestrator:
         self.stages.begin("identification")
         # The FRFs need joint_states, accel and excitation/signal only: the controller's
         # per-sample ~/state record (a message per sample to the recorder, on the lock-step
-        # loop's critical path) is switched off until the validation, which needs it.
+        # loop's critical path) is off until the validation, which needs every sample (a
+        # thinned record would read as gaps to the analysis). Gain changes are in the bag's
+        # /parameter_events.
         self.set_params("velocity_controller", {"state.publish_every": 0})
         files = [self.identify(out, p, float(settings.get("identification_timeout", 600.0)))
                  for p in positions]
