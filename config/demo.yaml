@@ -22,6 +22,10 @@ velocity_controller:
       timeout: 2.0                  # [s] wall time; lock-step stalls are not sensor loss
     stability:
       model: family                 # reject gains that destabilise any ROM of the family
+    state:
+      publish_every: 0              # ~/state off until the validation (the demo sets 1 there):
+                                    # the FRFs do not need it, and a per-sample message to the
+                                    # recorder costs the lock-step loop time
 excitation:
   ros__parameters:
     reliable_sensors: true          # lock-step: the excitation must see every sample

@@ -61,10 +61,6 @@ def add_parser(subparsers: Any) -> None:  # noqa: ANN401 - argparse's private ty
     parser.set_defaults(func=run)
 
 
-#: ``nice`` increment of the nodes off the lock-step loop's critical path.
-NICE_READERS = 5
-
-
 class _Stages:
     """Wall time per stage, printed as it goes."""
 
@@ -147,12 +143,11 @@ def run(args: argparse.Namespace) -> int:
         graph.start("plant_sim", "-p", f"timing_mode:={timing}",
                     "-p", f"load_position:={positions[0]}")
         graph.start("velocity_controller", "-r", "torque_offset:=excitation/signal")
-        # The lock-step loop's critical path is plant_sim -> velocity_controller -> plant_sim;
-        # the nodes that only read its samples (the excitation publishes lead_samples ahead)
-        # run at a lower priority so that on two cores they do not delay it.
-        graph.start("excitation", nice=NICE_READERS)
-        graph.start("frf_estimator", nice=NICE_READERS)
-        graph.start("recorder", "-p", f"output:={out / 'bag'}", nice=NICE_READERS)
+        # (All at the same priority: readers of the lock-step samples run at a lower one, the
+        # loop outran them by more than their 1000-sample histories and samples were lost.)
+        graph.start("excitation")
+        graph.start("frf_estimator")
+        graph.start("recorder", "-p", f"output:={out / 'bag'}")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
         orchestrator = Orchestrator(graph, stages)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import fcntl
 import os
 import random
-import functools
 import signal
 import subprocess
 import sys
@@ -96,12 +95,8 @@ class NodeGraph:
     overrides: Path | None = None
     procs: dict[str, _Proc] = field(default_factory=dict)
 
-    def start(self, node: str, *ros_args: str, nice: int = 0) -> None:
-        """Start ``node`` with its YAML (and the overrides file), plus extra ``--ros-args``.
-
-        ``nice`` > 0 lowers the node's CPU priority (``os.nice``): nodes that only read the
-        lock-step loop's samples then yield the cores to the loop's critical path.
-        """
+    def start(self, node: str, *ros_args: str) -> None:
+        """Start ``node`` with its YAML (and the overrides file), plus extra ``--ros-args``."""
         config = self.config_dir / f"{node}.yaml"
         if not config.is_file():
             msg = f"Configuration file {str(config)!r} for node {node!r} does not exist."
@@ -114,7 +109,7 @@ class NodeGraph:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = (self.log_dir / f"{node}.log").open("wb")
         popen = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                 preexec_fn=functools.partial(_child_setup, nice))
+                                 preexec_fn=_die_with_parent)
         self.procs[node] = _Proc(node, popen, log)
 
     def check(self) -> None:
@@ -148,11 +143,8 @@ class NodeGraph:
         return {name: self.stop(name) for name in names if name in self.procs}
 
 
-def _child_setup(nice: int) -> None:
-    """In the child: lower the priority by ``nice``; get SIGTERM when the demo process dies,
-    so no node outlives it (Linux)."""
-    if nice > 0:
-        os.nice(nice)
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the demo process dies, so no node outlives it (Linux)."""
     try:
         import ctypes
 
