@@ -29,9 +29,11 @@ velocity_controller:
 excitation:
   ros__parameters:
     reliable_sensors: true          # lock-step: the excitation must see every sample
-    lead_samples: 200               # values published 40 ms of sim time ahead: the controller
+    lead_samples: 20                # values published 4 ms of sim time ahead: the controller
                                     # finds them buffered, so the excitation is off the loop's
-                                    # critical path (plant_sim -> controller -> plant_sim)
+                                    # critical path (plant_sim -> controller -> plant_sim); kept
+                                    # small: a first burst lost to a late DDS match costs the
+                                    # controller a timeout per value
     band_hz: [2.0, 2490.0]          # [Hz] up to just below Nyquist (2500 Hz): the tuner's discrete
                                     # Nyquist test needs the FRF up to pi/T; arm modes ~45, ~265 Hz,
                                     # coupling 420 Hz

@@ -182,10 +182,12 @@ def test_killing_plant_sim_ends_demo_cleanly(tmp_path: Path) -> None:
 
     bag = read_bag(tmp_path / "bag")
     assert len(bag["/joint_states"].log_time) > 100
-    gains = bag["/velocity_controller/state"]
-    names = list(gains.fields["name"])
-    kp = gains.fields["position"][:, names.index("kp")]
-    assert np.all(kp == kp[0]), "the controller's gains changed although no tuning ran"
+    # no gain change of the controller in /parameter_events (its ~/state is off while the
+    # demo identifies; test_demo_completes_... sees the tuner's gains there)
+    events = bag["/parameter_events"].fields["messages"]
+    changed = {p.name for m in events if m.node == "/velocity_controller"
+               for p in m.changed_parameters}
+    assert not changed & {"gains.p", "gains.i"}, "the controller's gains changed although no tuning ran"
 
 
 def test_bag_analysis_reproduces_online_frfs_and_resonances(demo_run) -> None:  # noqa: ANN001

@@ -28,13 +28,11 @@ Topics (all relative, SI units)
     * ``true``: the value *stamped* with sample k's stamp is applied. Values may arrive before
       or after the sample (they are buffered by stamp); when the topic has a publisher and the
       value has not arrived, the computation of sample k waits for it for at most
-      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. When a value
-      stamped after k arrives (or had arrived) first, k's value was lost (the reliable stream
-      is delivered in order: e.g. a source that started after the samples and lost the first
-      burst of its ``lead_samples``): 0 is applied at once (counted as
-      ``additive_unsynced``) instead of waiting a timeout per sample. In lock-step (the plant waits for
-      the command) the offset stamped k is therefore applied at sample k exactly once the
-      stream runs. Values stamped before the current sample are dropped (counted stale).
+      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. In lock-step
+      (the plant waits for the command) the offset stamped k is therefore applied at sample k
+      exactly. Values stamped before the current sample are dropped (counted stale). A source
+      publishing ahead (``lead_samples``) whose first burst is lost (published before this
+      subscription matched) costs a timeout per sample of that burst: keep its lead small.
 
 ``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``)
     name ``[motor_joint]``, effort[0] = ``u[k] + d[k]`` [N m] (controller output after its
@@ -268,7 +266,6 @@ class VelocityControllerNode(Node):
         self.rejected_samples = 0
         self.rejected_setpoints = 0
         self.additive_misses = 0
-        self.additive_unsynced = 0
         self.additive_stale = 0
         self.rejected_offsets = 0
         self.watchdog_trips = 0
@@ -276,7 +273,6 @@ class VelocityControllerNode(Node):
         self._offset_latest = 0.0
         self._offsets: dict[int, float] = {}
         self._last_done_ns = -1
-        self._newest_offset_ns = -(2**62)  # newest stamp of a torque_offset received
         self._pending: tuple[Time, int, float, float] | None = None  # stamp, ns, y, wall t
         self._latest: tuple[Time, int, float] | None = None  # timer mode: stamp, ns, y
         self._last_sample_wall: float | None = None
@@ -539,7 +535,6 @@ class VelocityControllerNode(Node):
         if not self.synchronous:
             return
         ns = stamp_to_ns(msg.header.stamp)
-        self._newest_offset_ns = max(self._newest_offset_ns, ns)
         if ns <= self._last_done_ns:
             self.additive_stale += 1
             return
@@ -550,11 +545,6 @@ class VelocityControllerNode(Node):
         if pending is not None and pending[1] == ns:
             self._pending = None
             self._complete(pending[0], ns, pending[2], self._offsets.pop(ns))
-        elif pending is not None and ns > pending[1]:
-            # A later value came first: the waiting sample's value was lost; stop waiting.
-            self._pending = None
-            self.additive_unsynced += 1
-            self._complete(pending[0], pending[1], pending[2], 0.0)
 
     def _on_joint_states(self, msg: JointState) -> None:
         if not msg.velocity:
@@ -578,13 +568,9 @@ class VelocityControllerNode(Node):
         offset = self._offsets.pop(ns, None)
         if offset is not None:
             self._complete(stamp, ns, y, offset)
-        elif self._newest_offset_ns < ns and self.count_publishers(self._offset_topic) > 0:
+        elif self.count_publishers(self._offset_topic) > 0:
             self._pending = (stamp, ns, y, time.monotonic())
         else:
-            # Not waiting: no source, or a value stamped after this sample already arrived,
-            # so this sample's value was lost (a reliable stream is delivered in order) and
-            # waiting would cost a timeout per sample.
-            self.additive_unsynced += 1
             self._complete(stamp, ns, y, 0.0)
 
     def _check_pending(self) -> None:
@@ -709,7 +695,6 @@ class VelocityControllerNode(Node):
             "held": self._tripped,
             "watchdog_trips": self.watchdog_trips,
             "additive_misses": self.additive_misses,
-            "additive_unsynced": self.additive_unsynced,
             "additive_stale": self.additive_stale,
             "rejected_offsets": self.rejected_offsets,
             "rejected_samples": self.rejected_samples,

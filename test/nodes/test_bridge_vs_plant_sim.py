@@ -127,7 +127,7 @@ def _start_identification_nodes(procs: Processes, out_file: Path) -> None:
     procs.start(node_command(
         "excitation",
         *params(sample_rate=FS, period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
-                band_hz=BAND_HZ, rms=0.5, reliable_sensors=True, lead_samples=50),
+                band_hz=BAND_HZ, rms=0.5, reliable_sensors=True, lead_samples=1),
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",

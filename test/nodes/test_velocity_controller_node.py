@@ -10,7 +10,6 @@ values, the ROM family as plant_sim builds it, the offline loop of
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,7 +18,6 @@ import numpy as np
 import pytest
 from nodeproc import Probe, Processes, node_command, params
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 from flexarm_ros.control import (
     ControllerDesign,
@@ -309,63 +307,6 @@ def test_synchronous_additive_input_is_applied_at_its_own_sample(
     assert _rel(got["command"], ref.torque[k]) <= 1e-9
     assert _rel(got["output"], ref.controller_output[k]) <= 1e-9
     assert np.max(np.abs(ref.measurement)) > 1.0
-
-
-@pytest.mark.ros
-def test_synchronous_input_waits_only_while_its_values_run_in_step(
-    procs: Processes, probe: Probe
-) -> None:
-    """A source whose values start after the samples (or whose first values were lost) costs no
-    timeout per sample; a source answering each sample is waited for."""
-    timeout = 1.5
-    commands = probe.record("/torque_cmd", JointState, _reliable())
-    status = probe.record("/velocity_controller/status", String, _reliable())
-    encoder = _FakeEncoder(probe, np.zeros(100))  # y = 0 and r = 0: command = offset exactly
-    _start_controller(procs, additive_input__synchronous=True, additive_input__timeout=timeout,
-                      watchdog__timeout=0.0)
-    probe.wait_for_endpoints(publishers={"/torque_cmd": 1})
-    offsets = probe.publisher("/torque_offset", JointState, _reliable(1000))
-    probe.wait_for_endpoints(subscribers={"/torque_offset": 1})
-    probe.wait_matched(offsets)
-    encoder.connect()
-    value = {k: 0.01 * (k + 1) for k in range(100)}
-
-    def send(ks: range) -> None:
-        msg = JointState()
-        for k in ks:
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * PERIOD_NS, 1_000_000_000)
-            msg.effort = [value[k]]
-            offsets.publish(msg)
-
-    def answer(k: int) -> tuple[float, float]:
-        probe.spin_until(lambda: k in _split(commands)[0], 3.0 * timeout, f"the answer to {k}")
-        i = _split(commands)[0][k]
-        return commands[i][1].effort[0], commands[i][0] - encoder.sent[k]
-
-    # A source running ahead whose first values (0..19) and value 45 were lost: the values
-    # there are applied, the others are 0 at once (a later value had arrived).
-    send(range(20, 45))
-    send(range(46, 80))
-    probe.spin_for(0.3)
-    encoder.play(range(0, 80), 0.005)
-    for k in range(80):
-        applied, delay = answer(k)
-        assert applied == (0.0 if k < 20 or k == 45 else value[k]), k
-        assert delay < 0.5 * timeout, (k, delay)  # no wait
-    # A source answering each sample (its value stamped k published after sample k): waited for.
-    for k in range(80, 90):
-        encoder.play(range(k, k + 1), 0.0)
-        probe.spin_for(0.05)
-        send(range(k, k + 1))
-        assert answer(k)[0] == value[k]
-    # ... and when its value does not come, the controller gives up after the timeout.
-    encoder.play(range(90, 91), 0.0)
-    applied, waited = answer(90)
-    assert applied == 0.0
-    assert timeout <= waited <= timeout + 0.5, waited
-    probe.spin_for(1.2)  # a status message after the last sample
-    last = json.loads(status[-1][1].data)
-    assert (last["additive_unsynced"], last["additive_misses"]) == (21, 1), last
 
 
 @pytest.mark.ros
