@@ -4,6 +4,9 @@
 plant_sim:
   ros__parameters:
     timing_mode: lock_step          # the demo's default; `flexarm demo --real-time` overrides
+    lock_step:
+      timeout: 20.0                 # [s] wall time; a controller stalled on a busy machine costs
+                                    # time, not a sample with the held command
     realism:
       encoder_bits: 20              # the paper's encoder
       velocity_noise_std: 0.002     # [rad/s] white noise on the velocity measurement

@@ -32,6 +32,7 @@ _STATUS = {
     "excitation": "/excitation/status",
     "frf_estimator": "/frf_estimator/status",
     "recorder": "/recorder/status",
+    "velocity_controller": "/velocity_controller/status",
 }
 
 
@@ -137,6 +138,11 @@ class Orchestrator:
             client = self.services[service]
             self.wait(lambda c=client: c.service_is_ready(), timeout, f"service {service}")
         self.wait(lambda: self.sim_time() > 0.0, timeout, "the simulation to run")
+        # The controller applies the excitation's values sample by sample only once it receives
+        # them (at start-up the DDS graph can lag behind the data): wait for that before the
+        # first experiment.
+        self.wait(lambda: int(self.status.get("velocity_controller", {}).get(
+            "additive_applied", 0)) > 0, timeout, "the controller to receive the excitation")
         self.stages.say("all nodes are up; the simulation runs")
 
     def set_load_position(self, position: float) -> None:

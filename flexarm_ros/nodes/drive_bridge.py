@@ -14,7 +14,8 @@ Topics (all relative, SI units, same layout, frames and QoS as ``plant_sim``)
     ``linear_acceleration.y`` [m/s^2], frame ``arm_accelerometer``, covariance[0] = -1 of the
     unused blocks.
 ``torque_cmd`` (sensor_msgs/JointState, subscribed, CST mode)
-    effort[0] = torque command [N m], stamped with the sample it answers.
+    effort[0] = torque command [N m], stamped with the sample it answers. Best effort in real
+    time, reliable keep-last 10 in lock-step (as ``plant_sim``; also ``velocity_cmd``).
 ``velocity_cmd`` (sensor_msgs/JointState, subscribed, CSV mode)
     velocity[0] = velocity command [rad/s] for the drive's own PI loop.
 ``~/status`` (std_msgs/String, 2 Hz): JSON of drive state and counters.
@@ -66,7 +67,15 @@ from flexarm_ros.io.cia402 import (
     WatchdogConfig,
     parse_object_address,
 )
-from flexarm_ros.nodes._common import ACCEL_FRAME, MOTOR_JOINT, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    ACCEL_FRAME,
+    MOTOR_JOINT,
+    command_qos,
+    declare,
+    run_node,
+    sensor_qos,
+    stamp_to_ns,
+)
 
 __all__ = ["DriveBridgeNode", "main"]
 
@@ -92,7 +101,10 @@ class DriveBridgeNode(Node):
         self._pub_faults = self.create_publisher(String, "~/faults", faults_qos)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
         self._command_topic = "torque_cmd" if self.mode is DriveMode.CST else "velocity_cmd"
-        self.create_subscription(JointState, self._command_topic, self._on_command, qos_profile_sensor_data)
+        # Reliable in lock-step (a lost command would cost a lock_step.timeout), best effort in
+        # real time (the latest command counts; connects to any publisher).
+        self.create_subscription(JointState, self._command_topic, self._on_command,
+                                 command_qos() if self.lock_step else qos_profile_sensor_data)
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self._started = False

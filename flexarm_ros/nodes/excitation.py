@@ -11,8 +11,11 @@ sample ``k0`` gives sample ``k`` the value ``design.sample(k - k0)`` for
 Topics (all relative, SI units)
 -------------------------------
 ``joint_states`` (sensor_msgs/JointState, subscribed; best effort)
-    Only ``header.stamp`` is used: it defines the sample index ``k``. Repeated stamps (plant_sim
-    re-sends sample 0 at start-up) and stamps off the sample grid are ignored (counted). When a
+    Only ``header.stamp`` is used: it defines the sample index ``k``. Repeated stamps and stamps
+    off the sample grid are counted and not used as new samples; a repeat of the last sample
+    (plant_sim re-sends an unanswered sample 0 at start-up) publishes the values sent on its
+    first receipt once more (counted ``republished``): they may have gone out before the
+    controller's subscription matched, and the loop waits for them. When a
     sample arrives after the values up to it were due (the encoder ran ahead by more than
     ``lead_samples``), the values of the samples skipped are not published at all (counted as
     ``late_samples``): they were not applied in time, and a gap tells the estimator so.
@@ -45,7 +48,7 @@ Topics (all relative, SI units)
     JSON: ``state`` (``idle`` | ``running`` | ``done`` | ``stopped``), ``running``, ``done``,
     ``run``, ``start_index``, ``period_index`` (of the last published value), ``periods_total``,
     ``samples`` (values of the experiment published), ``last_sample``, ``injection``, counters
-    ``duplicate_samples``, ``off_grid_samples``, ``late_samples``.
+    ``duplicate_samples``, ``off_grid_samples``, ``late_samples``, ``republished``.
 
 Services
 --------
@@ -261,7 +264,9 @@ class ExcitationNode(Node):
         self.duplicate_samples = 0
         self.off_grid_samples = 0
         self.late_samples = 0
+        self.republished = 0
         self._values: dict[int, float] = {}
+        self._index: dict[int, float | None] = {}  # experiment index n of each value (or None)
         self._experiment: dict[str, Any] = {}
         self._last_period_reported = -1
 
@@ -467,6 +472,8 @@ class ExcitationNode(Node):
             return
         if self.last_received is not None and k <= self.last_received:
             self.duplicate_samples += 1
+            if k == self.last_received:
+                self._republish(k)
             return
         self.last_received = k
         if self.last_published is not None and k > self.last_published + 1:
@@ -482,18 +489,14 @@ class ExcitationNode(Node):
             self._begin(k if self.last_published is None else max(k, self.last_published + 1))
         first = k if self.last_published is None else max(k, self.last_published + 1)
         last = k + self.lead_samples
-        msg_out = self._msg
         new_period = False
         for j in range(first, last + 1):
             value, n = self._value(j)
             self._values[j] = value
+            self._index[j] = n
             if n is None and not self.publish_idle:
                 continue
-            s = msg_out.header.stamp
-            s.sec, s.nanosec = divmod(round(j * 1e9 / self.sample_rate), 1_000_000_000)
-            msg_out.effort = [value]
-            msg_out.position = [] if n is None else [n]
-            self._pub_signal.publish(msg_out)
+            self._publish_value(j, value, n)
             period = None if n is None else int(n) // self.design.period_samples
             if period is not None and period != self._last_period_reported:
                 self._last_period_reported = period
@@ -506,6 +509,32 @@ class ExcitationNode(Node):
             self._pub_setpoint.publish(Float64(data=self._values.get(k + 1, 0.0)))
         for j in [j for j in self._values if j < k]:
             del self._values[j]
+            self._index.pop(j, None)
+
+    def _republish(self, k: int) -> None:
+        """Publish the values published on receipt of sample k once more.
+
+        A lock-step plant re-sends a sample only while the loop waits for it: the values sent on
+        its first receipt may have gone out before a subscriber (the controller) matched.
+        Subscribers that have them already drop or overwrite them (same stamp, same value).
+        """
+        if self.last_published is None:
+            return
+        for j in range(k, self.last_published + 1):
+            value = self._values.get(j)
+            n = self._index.get(j)
+            if value is not None and (n is not None or self.publish_idle):
+                self._publish_value(j, value, n)
+        self.republished += 1
+
+    def _publish_value(self, j: int, value: float, n: float | None) -> None:
+        """``excitation/signal`` of sample j: stamp j T, the value, its experiment index n."""
+        msg_out = self._msg
+        s = msg_out.header.stamp
+        s.sec, s.nanosec = divmod(round(j * 1e9 / self.sample_rate), 1_000_000_000)
+        msg_out.effort = [value]
+        msg_out.position = [] if n is None else [n]
+        self._pub_signal.publish(msg_out)
 
     # ---------------------------------------------------------------- status
     def _set_state(self, state: str) -> None:
@@ -538,6 +567,7 @@ class ExcitationNode(Node):
             "duplicate_samples": self.duplicate_samples,
             "off_grid_samples": self.off_grid_samples,
             "late_samples": self.late_samples,
+            "republished": self.republished,
         }
         self._pub_status.publish(String(data=json.dumps(status)))
 

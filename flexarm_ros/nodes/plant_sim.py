@@ -5,14 +5,16 @@ Topics (all relative, SI units)
 ``joint_states`` (sensor_msgs/JointState, published)
     ``motor_joint``: position [rad], velocity [rad/s], effort = torque applied over the previous
     sample [N m]; ``header.stamp`` = simulated time of the sample. QoS: sensor data (best effort,
-    keep last 5) in real time, reliable keep-last 10 in lock-step (``reliable_sensors``).
+    keep last 5) in real time, reliable keep-last 1000 in lock-step or with ``reliable_sensors``.
 ``accel`` (sensor_msgs/Imu, published)
     ``linear_acceleration.y`` = tangential acceleration at the accelerometer [m/s^2] (frame
     ``arm_accelerometer``: x radial, y tangential, z along the axis); orientation and angular
     velocity unused (covariance[0] = -1). Same QoS and stamp as ``joint_states``.
 ``torque_cmd`` (sensor_msgs/JointState, subscribed)
-    effort[0] = torque command [N m]; ``header.stamp`` = the sample it answers. Best effort
-    subscription (connects to reliable and best-effort publishers).
+    effort[0] = torque command [N m]; ``header.stamp`` = the sample it answers. Real time: best
+    effort subscription (connects to reliable and best-effort publishers). Lock-step: reliable
+    keep-last 10 (a best-effort publisher does not connect), so that a command lost in transport
+    is repaired by DDS rather than replaced by the held command after ``lock_step.timeout``.
 ``/clock`` (rosgraph_msgs/Clock, published in lock-step mode)
     Simulated time, one message per sample (published right after the sample's ``joint_states``
     and ``accel``).
@@ -58,6 +60,7 @@ from flexarm_ros.model.rom import ActuatorModel
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
+    command_qos,
     declare,
     run_node,
     sensor_qos,
@@ -82,7 +85,13 @@ class PlantSimNode(Node):
         self._pub_accel = self.create_publisher(Imu, "accel", qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
-        self.create_subscription(JointState, "torque_cmd", self._on_command, qos_profile_sensor_data)
+        # Lock-step: reliable, so that a command lost in transport is repaired by DDS instead of
+        # costing a lock_step.timeout and a sample with the held command; real time: best
+        # effort (the latest command counts, and it connects to any publisher).
+        self.create_subscription(
+            JointState, "torque_cmd", self._on_command,
+            command_qos() if self.lock_step else qos_profile_sensor_data,
+        )
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self.commands_received = 0

@@ -28,11 +28,21 @@ Topics (all relative, SI units)
     * ``true``: the value *stamped* with sample k's stamp is applied. Values may arrive before
       or after the sample (they are buffered by stamp); when the topic has a publisher and the
       value has not arrived, the computation of sample k waits for it for at most
-      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss. In lock-step
-      (the plant waits for the command) the offset stamped k is therefore applied at sample k
-      exactly. Values stamped before the current sample are dropped (counted stale). A source
-      publishing ahead (``lead_samples``) whose first burst is lost (published before this
-      subscription matched) costs a timeout per sample of that burst: keep its lead small.
+      ``additive_input.timeout`` s of wall time, then applies 0 and counts a miss (also when a
+      newer sample arrives first). In lock-step (the plant waits for the command) the offset
+      stamped k is therefore applied at sample k exactly. Values stamped before the current
+      sample are dropped (counted stale). The values of one source arrive in stamp order
+      (reliable, one publisher), so a sample stamped before the first value received never
+      gets one (it was published before the subscription matched, e.g. in a source's first
+      burst ``lead_samples`` ahead): such samples apply 0 without waiting and are counted
+      ``additive_unsynced``, not as misses. The first sample waits for its value even when the
+      graph does not list a source yet (it can lag behind the data by a few hundred ms at
+      start-up; in lock-step plant_sim re-sends the unanswered sample 0, which reaches a source
+      that matched late, so the loop starts in step with it). If that wait times out without
+      any value, there is no source: from then on a sample applies 0 at once (counted
+      ``additive_no_source``) unless the graph lists a publisher or a value arrived within the
+      timeout. ``additive_applied`` counts the samples that got their own value; ``flexarm
+      demo`` and the tests start an experiment once it counts.
 
 ``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``)
     name ``[motor_joint]``, effort[0] = ``u[k] + d[k]`` [N m] (controller output after its
@@ -51,7 +61,13 @@ Topics (all relative, SI units)
     ``state.publish_every``-th sample (0 = off) and once at each watchdog trip (that record:
     stamp = the last sample's, reference/feedback/error NaN, outputs 0, ``held`` 1).
 ``~/status`` (std_msgs/String, published at 2 Hz wall time): JSON counters (samples,
-    watchdog trips, held flag, additive misses/stale values, rejected samples/set-points).
+    watchdog trips, held flag, additive applied/misses/stale/unsynced/no-source, rejected
+    samples/set-points, ``duplicate_samples``, ``stamp_resets``).
+
+A ``joint_states`` sample with the stamp of the last one answered (a lock-step plant re-sends a
+sample whose command it did not get) is answered with the same command again, without a second
+controller update; a stamp earlier than the last answered one starts a new timeline (restarted
+simulator): counted in ``stamp_resets``, buffered offsets dropped.
 
 Timing
 ------
@@ -267,12 +283,21 @@ class VelocityControllerNode(Node):
         self.rejected_setpoints = 0
         self.additive_misses = 0
         self.additive_stale = 0
+        self.additive_unsynced = 0
+        self.additive_no_source = 0
+        self.additive_applied = 0
         self.rejected_offsets = 0
+        self.duplicate_samples = 0
+        self.stamp_resets = 0
         self.watchdog_trips = 0
         self._setpoint = 0.0
         self._offset_latest = 0.0
         self._offsets: dict[int, float] = {}
+        self._first_offset_ns: int | None = None  # stamp of the first synchronous value received
+        self._last_offset_wall: float | None = None  # wall time of the last value received
+        self._assume_source = True  # wait for the first sample's value (see _source_present)
         self._last_done_ns = -1
+        self._last_command = 0.0  # torque_cmd of the sample stamped _last_done_ns
         self._pending: tuple[Time, int, float, float] | None = None  # stamp, ns, y, wall t
         self._latest: tuple[Time, int, float] | None = None  # timer mode: stamp, ns, y
         self._last_sample_wall: float | None = None
@@ -535,6 +560,9 @@ class VelocityControllerNode(Node):
         if not self.synchronous:
             return
         ns = stamp_to_ns(msg.header.stamp)
+        self._last_offset_wall = time.monotonic()
+        if self._first_offset_ns is None:
+            self._first_offset_ns = ns
         if ns <= self._last_done_ns:
             self.additive_stale += 1
             return
@@ -560,18 +588,62 @@ class VelocityControllerNode(Node):
         if not self.event_driven:
             self._latest = (stamp, ns, y)
             return
-        if self._pending is not None:  # a newer sample overtakes the one waiting for its offset
-            self._expire_pending()
+        pending = self._pending
+        if pending is not None:
+            if ns == pending[1]:  # the same sample again (re-sent): keep waiting for its offset
+                self.duplicate_samples += 1
+                return
+            self._expire_pending()  # a newer sample overtakes the one waiting for its offset
+        if ns == self._last_done_ns:
+            # The same sample again: a lock-step plant re-sends a sample whose command it did
+            # not receive. Answer it with the same command; the controller is not updated twice.
+            self.duplicate_samples += 1
+            cmd = self._cmd
+            cmd.header.stamp = stamp
+            cmd.effort = [self._last_command]
+            self._pub_cmd.publish(cmd)
+            return
+        if ns < self._last_done_ns:
+            # Time went back (a restarted simulator or a replay): a new timeline. Buffered
+            # offsets belong to the old one.
+            self.stamp_resets += 1
+            self.get_logger().warning(
+                f"sample stamped {ns * 1e-9:.6f} s after {self._last_done_ns * 1e-9:.6f} s: "
+                "stamps went back (source restarted?); synchronous offsets start afresh"
+            )
+            self._last_done_ns = -1
+            self._offsets.clear()
+            self._first_offset_ns = None
         if not self.synchronous:
             self._complete(stamp, ns, y, self._offset_latest)
             return
         offset = self._offsets.pop(ns, None)
         if offset is not None:
+            self.additive_applied += 1
             self._complete(stamp, ns, y, offset)
-        elif self.count_publishers(self._offset_topic) > 0:
+        elif not self._source_present():
+            self.additive_no_source += 1
+            self._complete(stamp, ns, y, 0.0)
+        elif self._first_offset_ns is None or ns >= self._first_offset_ns:
             self._pending = (stamp, ns, y, time.monotonic())
         else:
+            # The source's first value to arrive is stamped later than this sample: the values
+            # of one source arrive in order, so this one was published before the subscription
+            # matched and never comes.
+            self.additive_unsynced += 1
             self._complete(stamp, ns, y, 0.0)
+
+    def _source_present(self) -> bool:
+        """A synchronous source is assumed to exist: until a first wait has timed out without
+        any value, when a value arrived within the last ``additive_input.timeout``, or when the
+        graph lists a publisher of the offset topic (at start-up values can arrive before the
+        graph lists their publisher, so the graph alone would let the loop run ahead)."""
+        if self._assume_source:
+            return True
+        last = self._last_offset_wall
+        if last is not None and time.monotonic() - last < self.additive_timeout:
+            return True
+        return self.count_publishers(self._offset_topic) > 0
 
     def _check_pending(self) -> None:
         pending = self._pending
@@ -584,6 +656,8 @@ class VelocityControllerNode(Node):
             return
         self._pending = None
         self.additive_misses += 1
+        if self._first_offset_ns is None:
+            self._assume_source = False  # no value came at all: rely on the graph from now on
         self.get_logger().warning(
             f"no torque_offset for the sample stamped {pending[1] * 1e-9:.6f} s: 0 applied",
             throttle_duration_sec=1.0,
@@ -620,6 +694,7 @@ class VelocityControllerNode(Node):
         if self.disturbance_profile == "step" and ns >= self._dist_ns:
             offset += self._dist_amplitude
         command = u + offset
+        self._last_command = command
         self.samples += 1
         if self.event_driven:  # (in lock-step the next sample comes after this answer)
             self._last_sample_wall = time.monotonic()
@@ -696,6 +771,11 @@ class VelocityControllerNode(Node):
             "watchdog_trips": self.watchdog_trips,
             "additive_misses": self.additive_misses,
             "additive_stale": self.additive_stale,
+            "additive_unsynced": self.additive_unsynced,
+            "additive_no_source": self.additive_no_source,
+            "additive_applied": self.additive_applied,
+            "duplicate_samples": self.duplicate_samples,
+            "stamp_resets": self.stamp_resets,
             "rejected_offsets": self.rejected_offsets,
             "rejected_samples": self.rejected_samples,
             "rejected_setpoints": self.rejected_setpoints,

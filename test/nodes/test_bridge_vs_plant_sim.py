@@ -133,7 +133,7 @@ def _start_identification_nodes(procs: Processes, out_file: Path) -> None:
         "velocity_controller",
         *params(sample_rate=FS, gains__p=KP, gains__i=0.0, lowpass__frequency=2000.0,
                 reliable_sensors=True, additive_input__synchronous=True,
-                additive_input__timeout=5.0, watchdog__timeout=0.0, state__publish_every=0),
+                additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
 
 
@@ -158,7 +158,12 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
         probe.spin_until(lambda: len(joints) > 20 and min(last(est_status).get(
             "received", {"": 0}).values()) > 0, 60.0, f"idle samples at the estimator ({plant})")
         probe.spin_until(lambda: bool(plant_status), 10.0, f"{status_topic}")
+        # (the controller must receive the excitation's values before the experiment: the graph
+        # can list their publisher later than the first values arrive)
+        probe.spin_until(lambda: last(vc_status).get("additive_applied", 0) > 0, 30.0,
+                         f"the controller to apply the excitation's values ({plant})")
         timeouts_before = last(plant_status)["lock_step_timeouts"]
+        vc_before = last(vc_status)
         client = probe.node.create_client(Trigger, "/excitation/start")
         assert client.wait_for_service(timeout_sec=20.0)
         future = client.call_async(Trigger.Request())
@@ -179,8 +184,10 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
         # (lock-step timeouts during the experiment cost wall time only: the estimator checks
         # that its samples are consecutive)
         status["lock_step_timeouts"] = status["plant"]["lock_step_timeouts"] - timeouts_before
-        # every sample of the experiment had its excitation value (no timed-out wait)
-        assert status["controller"]["additive_misses"] == 0, status["controller"]
+        # every sample of the experiment had its excitation value (no timed-out wait; the
+        # counters count from the node's start, which may have waited for the excitation)
+        for key in ("additive_misses", "additive_unsynced", "additive_no_source"):
+            assert status["controller"][key] == vc_before[key], (key, vc_before, status)
         assert status["estimator"]["error"] is None
         assert last(exc_status).get("late_samples", 0) == 0
         assert out_file.is_file()
@@ -201,6 +208,7 @@ def test_identification_through_the_bridge_gives_the_plant_sim_frf(
         procs.start(node_command(
             "plant_sim",
             *params(timing_mode="lock_step", sample_rate=FS, model__plant_file=str(plant_file),
+                    lock_step__timeout=5.0,
                     realism__encoder_bits=0, realism__velocity_noise_std=VELOCITY_NOISE,
                     realism__accel_noise_std=ACCEL_NOISE, realism__seed=11),
             params_file=CONFIG / "plant_sim.yaml"), "plant_sim")

@@ -168,11 +168,14 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
-        *params(gains__p=KP, gains__i=0.0, additive_input__synchronous=True,
-                additive_input__timeout=5.0, watchdog__timeout=0.0, state__publish_every=0),
+        *params(gains__p=KP, gains__i=0.0, additive_input__synchronous=True, reliable_sensors=True,
+                additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
+    # Every topic of the loop reliable, and timeouts long against a stall of a process on a
+    # busy machine (a plant timeout would apply the held command: a wrong sample).
     procs.start(node_command(
-        "plant_sim", *params(timing_mode="lock_step", realism__encoder_bits=0),
+        "plant_sim", *params(timing_mode="lock_step", realism__encoder_bits=0,
+                             lock_step__timeout=5.0),
         params_file=CONFIG / "plant_sim.yaml"), "plant_sim")
     probe.wait_for_endpoints(
         subscribers={SIGNAL: 3, "/excitation/design": 2, "/joint_states": 4, "/accel": 2},
@@ -183,6 +186,11 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     # once the estimator receives every input (matched endpoints may not deliver yet).
     probe.spin_until(lambda: len(signal) > 20 and min(last(est_status).get(
         "received", {"": 0}).values()) > 0, 30.0, "idle samples at the estimator")
+    # ... and once the controller applies the excitation's values sample by sample (the graph
+    # can list their publisher later than the first values arrive).
+    probe.spin_until(lambda: last(vc_status).get("additive_applied", 0) > 0, 30.0,
+                     "the controller to apply the excitation's values")
+    vc_before = last(vc_status)
     response = _trigger(probe, "/excitation/start")
     assert response.success, response.message
     again = _trigger(probe, "/excitation/start")
@@ -255,6 +263,11 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     assert np.max(np.abs(vel - offline.measurement)) <= 1e-9 * scale, (
         last(vc_status), np.flatnonzero(np.abs(vel - offline.measurement) > 1e-9 * scale)[:5])
     assert np.max(np.abs(u - offline.torque)) <= 1e-9 * np.max(np.abs(u))
+    # Every sample since the start got its own value (the counters count from the node's start,
+    # which may have waited for the excitation to come up).
+    vc_after = last(vc_status)
+    for key in ("additive_misses", "additive_unsynced", "additive_no_source"):
+        assert vc_after[key] == vc_before[key], (key, vc_before, vc_after)
     assert np.max(np.abs(u)) < 2.0  # linear: far from the 14.4 N m drive limit
 
     # --- FRF: the node's file equals estimate_frf on the recorded sequences ---
@@ -454,7 +467,7 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(round(k * 1e9 / FS),
                                                                     1_000_000_000)
             joint.publish(msg)
-            joint.publish(msg)  # a repeated stamp is ignored
+            joint.publish(msg)  # a repeated stamp: its values once more, nothing new
             k += 1
             probe.spin_for(0.002)
 
@@ -477,9 +490,10 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
     e1, e2 = d1["experiment"], d2["experiment"]
     assert (e1["run"], e2["run"]) == (1, 2)
     assert (e1["total_samples"], e2["total_samples"]) == (300, 300)
-    values = {}
-    for _, m in signal:
-        values.setdefault(_k(m), (m.effort[0], list(m.position)))
+    values: dict[int, tuple[float, list[float]]] = {}
+    for _, m in signal:  # a value sent again (after a repeated stamp) is the same value
+        got = (m.effort[0], list(m.position))
+        assert values.setdefault(_k(m), got) == got, (_k(m), values[_k(m)], got)
     ks = sorted(values)
     # Every sample once, up to 3 ahead of the last fed (lead_samples). The subscription is best
     # effort, so a fed stamp may be lost: the value of sample j then goes out on receipt of the
@@ -505,6 +519,8 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
     final = _json_records(status)[-1]
     assert final["samples"] == 300 and final["period_index"] == 2 and final["run"] == 2
     assert 450 <= final["duplicate_samples"] <= 500 and final["late_samples"] == 0
+    assert final["republished"] == final["duplicate_samples"]  # each a repeat of the last
+    assert len(signal) > len(values) + 400  # ... and its values went out again
 
 
 def test_velocity_setpoint_injection_publishes_the_next_samples_value(

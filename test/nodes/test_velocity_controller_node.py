@@ -10,6 +10,7 @@ values, the ROM family as plant_sim builds it, the offline loop of
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 from nodeproc import Probe, Processes, node_command, params
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from flexarm_ros.control import (
     ControllerDesign,
@@ -307,6 +309,85 @@ def test_synchronous_additive_input_is_applied_at_its_own_sample(
     assert _rel(got["command"], ref.torque[k]) <= 1e-9
     assert _rel(got["output"], ref.controller_output[k]) <= 1e-9
     assert np.max(np.abs(ref.measurement)) > 1.0
+
+
+@pytest.mark.ros
+def test_a_resent_sample_gets_the_same_answer_and_a_late_source_costs_no_wait(
+    procs: Processes, probe: Probe
+) -> None:
+    """The probe is a lock-step plant: it sends sample k + 1 on the answer to sample k, re-sends
+    sample DUP once after answering it (as plant_sim re-sends a sample whose command it did not
+    get), and is the synchronous torque_offset source, whose first value to arrive is stamped
+    FIRST (published before the first sample: the values before it are "lost"). Samples before
+    FIRST can never get a value: they are answered at once with 0 (``additive_unsynced``), not
+    after a wait and a miss; the re-sent sample is answered with the same command and does not
+    update the controller a second time."""
+    import time
+
+    n, first_value, dup, timeout = 60, 20, 30, 3.0
+    y = 0.2 * np.sin(0.05 * np.arange(n)) + 0.01 * np.arange(n) / n
+    offset = np.where(np.arange(n) >= first_value, 0.1 * np.cos(0.3 * np.arange(n)), 0.0)
+    joint_pub = probe.publisher("/joint_states", JointState, _reliable(100))
+    offset_pub = probe.publisher("/torque_offset", JointState, _reliable(100))
+    status = probe.record(f"/{NODE}/status", String, _reliable(100))
+    answers: list[tuple[int, float, float]] = []  # (k, command, wall time)
+    sent: dict[int, float] = {}
+
+    def send(k: int) -> None:
+        msg = JointState()
+        msg.name = ["motor_joint"]
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * PERIOD_NS, 1_000_000_000)
+        msg.velocity = [float(y[k])]
+        sent[k] = time.monotonic()
+        joint_pub.publish(msg)
+
+    def send_offset(k: int) -> None:
+        if first_value <= k < n:
+            msg = JointState()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * PERIOD_NS, 1_000_000_000)
+            msg.effort = [float(offset[k])]
+            offset_pub.publish(msg)
+
+    def on_command(msg: Any) -> None:
+        k = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) // PERIOD_NS
+        answers.append((k, msg.effort[0], time.monotonic() - sent[k]))
+        if k == dup and sum(1 for a in answers if a[0] == dup) == 1:
+            send(dup)  # the same sample again
+            return
+        if k + 1 < n:
+            if k + 3 >= first_value + 3:
+                send_offset(k + 3)
+            send(k + 1)
+
+    probe.subscribe("/torque_cmd", JointState, _reliable(100), on_command)
+    _start_controller(procs, additive_input__synchronous=True, additive_input__timeout=timeout,
+                      watchdog__timeout=0.0)
+    probe.wait_for_endpoints(subscribers={"/torque_offset": 1},
+                             publishers={"/torque_cmd": 1, f"/{NODE}/status": 1})
+    probe.wait_matched(joint_pub)
+    probe.wait_matched(offset_pub)
+    for k in range(first_value, first_value + 3):  # the first values, before sample 0
+        send_offset(k)
+    probe.spin_for(0.5)  # (they arrive before sample 0, which therefore does not wait)
+    send(0)
+    probe.spin_until(lambda: any(a[0] == n - 1 for a in answers), 60.0, "the last answer")
+    probe.spin_until(lambda: bool(status) and json.loads(status[-1][1].data)["samples"] == n,
+                     5.0, "the status after the last sample")
+    final = json.loads(status[-1][1].data)
+
+    ks = [a[0] for a in answers]
+    assert ks == [*range(dup + 1), dup, *range(dup + 1, n)]
+    commands = np.array([a[1] for a in answers])
+    once = np.delete(commands, dup + 1)  # the answer to the re-sent sample removed
+    expected = VelocityController(_design()).run(0.0 - y) + offset
+    np.testing.assert_allclose(once, expected, rtol=1e-12, atol=1e-15)
+    assert commands[dup + 1] == commands[dup]  # the same answer again
+    assert np.count_nonzero(offset[first_value:]) == n - first_value  # the offsets show
+    # No sample waited for a value that could not come (each wait would cost the timeout).
+    assert max(a[2] for a in answers) < timeout / 2, max(a[2] for a in answers)
+    assert final["additive_unsynced"] == first_value
+    assert final["additive_misses"] == 0 and final["duplicate_samples"] == 1
+    assert final["samples"] == n and final["stamp_resets"] == 0
 
 
 @pytest.mark.ros
