@@ -100,7 +100,7 @@ Parameters
 Named like ros2_controllers' ``pid_controller`` where the meaning is the same. All live except
 ``sample_rate``, ``timer_rate`` and ``stability.*``. Every change is validated by building the
 candidate :class:`~flexarm_ros.control.ControllerDesign` from the current values overlaid with
-the request (a :class:`~flexarm_ros.errors.ControlError` becomes the rejection reason) and, if a
+the request (its validation message becomes the rejection reason) and, if a
 model is configured, by the closed-loop poles of the discrete loop on every model plant
 (unstable -> rejected with the pole radius and the plant). Accepted design changes are applied
 with :meth:`~flexarm_ros.control.VelocityController.set_design` (bumpless), all parameters of
@@ -131,7 +131,11 @@ from std_msgs.msg import Float64, String
 
 from flexarm_ros.cli.paths import default_config_path
 from flexarm_ros.control.closed_loop import MARGINAL_TOLERANCE, closed_loop_poles
-from flexarm_ros.control.tuning import family_plants
+from flexarm_ros.control.tuning import (
+    CONTROLLER_PARAMETERS,
+    controller_design_from_parameters,
+    family_plants,
+)
 from flexarm_ros.control.velocity_controller import (
     ANTIWINDUP_STRATEGIES,
     DEFAULT_LOWPASS_FREQUENCY,
@@ -178,20 +182,9 @@ STATE_FIELDS = (
 REFERENCE_PROFILES = ("topic", "step")
 #: Built-in input-disturbance signals (parameter ``disturbance.profile``).
 DISTURBANCE_PROFILES = ("none", "step")
-#: ROS parameter -> ControllerDesign field (filter frequency 0 = filter off).
-DESIGN_PARAMETERS: Mapping[str, str] = {
-    "gains.p": "kp",
-    "gains.i": "ki",
-    "gains.u_clamp_max": "u_clamp_max",
-    "gains.u_clamp_min": "u_clamp_min",
-    "gains.antiwindup_strategy": "antiwindup_strategy",
-    "gains.tracking_time_constant": "tracking_time_constant",
-    "notch.frequency": "notch_frequency",
-    "notch.zero_damping": "notch_zero_damping",
-    "notch.pole_damping": "notch_pole_damping",
-    "lowpass.frequency": "lowpass_frequency",
-}
-_OPTIONAL_FREQUENCIES = ("notch_frequency", "lowpass_frequency")
+#: ROS parameter -> ControllerDesign field (filter frequency 0 = filter off): the core's
+#: mapping, which the tuner and ``flexarm tune`` read too.
+DESIGN_PARAMETERS: Mapping[str, str] = CONTROLLER_PARAMETERS
 #: Live parameters validated by VelocityControllerNode._option_reason.
 _OPTIONS = ("watchdog.timeout", "additive_input.timeout", "reference.profile",
             "reference.step_time", "reference.amplitude", "disturbance.profile",
@@ -201,6 +194,9 @@ _MAX_BUFFERED_OFFSETS = 10_000
 
 def design_from_parameters(values: Mapping[str, Any], sample_rate: float) -> ControllerDesign:
     """Build the controller design from ROS parameter values (see :data:`DESIGN_PARAMETERS`).
+
+    The node's view of :func:`flexarm_ros.control.tuning.controller_design_from_parameters`
+    (the one implementation).
 
     Parameters
     ----------
@@ -212,16 +208,11 @@ def design_from_parameters(values: Mapping[str, Any], sample_rate: float) -> Con
 
     Raises
     ------
-    ControlError
-        If a value is invalid (the message of :class:`ControllerDesign`'s validation).
+    ConfigError
+        If a value is invalid ("Invalid controller parameters: " and the message of
+        :class:`ControllerDesign`'s validation).
     """
-    fields: dict[str, Any] = {}
-    for name, field in DESIGN_PARAMETERS.items():
-        value = values[name]
-        if field in _OPTIONAL_FREQUENCIES and isinstance(value, float) and value == 0.0:
-            value = None
-        fields[field] = value
-    return ControllerDesign(dt=1.0 / sample_rate, **fields)
+    return controller_design_from_parameters({**values, "sample_rate": sample_rate})
 
 
 def _velocity_path(plant: Plant) -> Plant:
@@ -252,11 +243,7 @@ class VelocityControllerNode(Node):
         super().__init__("velocity_controller", **kwargs)
         self._declare_parameters()
         self.sample_rate = float(self._param("sample_rate"))
-        try:
-            design = design_from_parameters(self._design_values(), self.sample_rate)
-        except ControlError as err:
-            msg = f"Invalid controller parameters: {err}"
-            raise ConfigError(msg) from err
+        design = design_from_parameters(self._design_values(), self.sample_rate)
         self._models = self._load_models(design.dt)
         reason = self._stability_reason(design)
         if reason is not None:
@@ -512,7 +499,7 @@ class VelocityControllerNode(Node):
         asked = ", ".join(f"{name} = {value!r}" for name, value in request.items())
         try:
             candidate = design_from_parameters(self._design_values(request), self.sample_rate)
-        except ControlError as err:
+        except ConfigError as err:
             return SetParametersResult(successful=False, reason=f"Rejected {asked}: {err}")
         reason = self._stability_reason(candidate)
         if reason is not None:
