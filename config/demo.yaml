@@ -73,7 +73,11 @@ flexarm_demo:
     load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)
     start_timeout: 90.0             # [s] wall time for the nodes to come up
     identification_timeout: 600.0   # [s] wall time per load position
-    settle_time: 0.5                # [s] sim time before the velocity step
+    settle_time: 3.0                # [s] sim time with the tuned gains before the velocity
+                                    # step: its offline prediction starts from equilibrium, and
+                                    # with 0.5 s the residual motion left by the identification
+                                    # gave a mean error of +0.002 rad/s in the first second
+                                    # (e_rms 0.00224 -> 0.00201 rad/s, noise 0.002)
     step_amplitude: 10.0            # [rad/s] velocity step
     step_duration: 4.0              # [s] sim time recorded after each step (the tuned loop
                                     # settles to 2 % in about 4.2 s)

@@ -144,7 +144,9 @@ def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001
     out, proc = demo_run
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["e_rms"] < 5.0 * NOISE_STD, summary
+    # From equilibrium (settle_time) the prediction error is the velocity noise seen through the
+    # loop: measured 1.003 sigma; 2 sigma leaves room for 1.7 sigma of anything systematic.
+    assert summary["e_rms"] < 2.0 * NOISE_STD, summary
     assert summary["step"]["load_position"] == pytest.approx(0.2)
     # the disturbance test starts once the step's ringing has died out (disturbance_settle_time)
     assert summary["disturbance"]["e_rms"] < 5.0 * NOISE_STD, summary["disturbance"]
