@@ -24,6 +24,7 @@ from rclpy.qos import (
 __all__ = [
     "MOTOR_JOINT",
     "command_qos",
+    "command_subscription_qos",
     "declare",
     "run_node",
     "sensor_qos",
@@ -56,6 +57,17 @@ def command_qos() -> QoSProfile:
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
     )
+
+
+def command_subscription_qos(lock_step: bool) -> QoSProfile:
+    """QoS of a plant's command subscription (``plant_sim``, ``drive_bridge``).
+
+    Lock-step: :func:`command_qos` (reliable), so that a command lost in transport is repaired
+    by DDS instead of costing a ``lock_step.timeout`` and a sample with the held command (a
+    best-effort publisher does not connect). Real time: sensor-data best effort (the latest
+    command counts; connects to reliable and best-effort publishers).
+    """
+    return command_qos() if lock_step else qos_profile_sensor_data
 
 
 def declare(

@@ -47,7 +47,7 @@ from typing import Any
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -70,7 +70,7 @@ from flexarm_ros.io.cia402 import (
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
-    command_qos,
+    command_subscription_qos,
     declare,
     run_node,
     sensor_qos,
@@ -101,10 +101,8 @@ class DriveBridgeNode(Node):
         self._pub_faults = self.create_publisher(String, "~/faults", faults_qos)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
         self._command_topic = "torque_cmd" if self.mode is DriveMode.CST else "velocity_cmd"
-        # Reliable in lock-step (a lost command would cost a lock_step.timeout), best effort in
-        # real time (the latest command counts; connects to any publisher).
         self.create_subscription(JointState, self._command_topic, self._on_command,
-                                 command_qos() if self.lock_step else qos_profile_sensor_data)
+                                 command_subscription_qos(self.lock_step))
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self._started = False

@@ -265,8 +265,8 @@ class ExcitationNode(Node):
         self.off_grid_samples = 0
         self.late_samples = 0
         self.republished = 0
-        self._values: dict[int, float] = {}
-        self._index: dict[int, float | None] = {}  # experiment index n of each value (or None)
+        # value and experiment index n (None outside) of each sample from the newest received on
+        self._values: dict[int, tuple[float, float | None]] = {}
         self._experiment: dict[str, Any] = {}
         self._last_period_reported = -1
 
@@ -492,8 +492,7 @@ class ExcitationNode(Node):
         new_period = False
         for j in range(first, last + 1):
             value, n = self._value(j)
-            self._values[j] = value
-            self._index[j] = n
+            self._values[j] = (value, n)
             if n is None and not self.publish_idle:
                 continue
             self._publish_value(j, value, n)
@@ -506,10 +505,9 @@ class ExcitationNode(Node):
         if new_period:
             self._publish_status()
         if self._pub_setpoint is not None:
-            self._pub_setpoint.publish(Float64(data=self._values.get(k + 1, 0.0)))
+            self._pub_setpoint.publish(Float64(data=self._values.get(k + 1, (0.0, None))[0]))
         for j in [j for j in self._values if j < k]:
             del self._values[j]
-            self._index.pop(j, None)
 
     def _republish(self, k: int) -> None:
         """Publish the values published on receipt of sample k once more.
@@ -521,10 +519,10 @@ class ExcitationNode(Node):
         if self.last_published is None:
             return
         for j in range(k, self.last_published + 1):
-            value = self._values.get(j)
-            n = self._index.get(j)
-            if value is not None and (n is not None or self.publish_idle):
-                self._publish_value(j, value, n)
+            if j in self._values:
+                value, n = self._values[j]
+                if n is not None or self.publish_idle:
+                    self._publish_value(j, value, n)
         self.republished += 1
 
     def _publish_value(self, j: int, value: float, n: float | None) -> None:

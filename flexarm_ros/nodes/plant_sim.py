@@ -60,13 +60,12 @@ from flexarm_ros.model.rom import ActuatorModel
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
-    command_qos,
+    command_subscription_qos,
     declare,
     run_node,
     sensor_qos,
     stamp_to_ns,
 )
-from rclpy.qos import qos_profile_sensor_data
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
 __all__ = ["PlantSimNode", "main"]
@@ -85,13 +84,8 @@ class PlantSimNode(Node):
         self._pub_accel = self.create_publisher(Imu, "accel", qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
-        # Lock-step: reliable, so that a command lost in transport is repaired by DDS instead of
-        # costing a lock_step.timeout and a sample with the held command; real time: best
-        # effort (the latest command counts, and it connects to any publisher).
-        self.create_subscription(
-            JointState, "torque_cmd", self._on_command,
-            command_qos() if self.lock_step else qos_profile_sensor_data,
-        )
+        self.create_subscription(JointState, "torque_cmd", self._on_command,
+                                 command_subscription_qos(self.lock_step))
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self.commands_received = 0

@@ -585,10 +585,7 @@ class VelocityControllerNode(Node):
             # The same sample again: a lock-step plant re-sends a sample whose command it did
             # not receive. Answer it with the same command; the controller is not updated twice.
             self.duplicate_samples += 1
-            cmd = self._cmd
-            cmd.header.stamp = stamp
-            cmd.effort = [self._last_command]
-            self._pub_cmd.publish(cmd)
+            self._publish_command(stamp, self._last_command)
             return
         if ns < self._last_done_ns:
             # Time went back (a restarted simulator or a replay): a new timeline. Buffered
@@ -685,10 +682,7 @@ class VelocityControllerNode(Node):
         self.samples += 1
         if self.event_driven:  # (in lock-step the next sample comes after this answer)
             self._last_sample_wall = time.monotonic()
-        cmd = self._cmd
-        cmd.header.stamp = stamp
-        cmd.effort = [command]
-        self._pub_cmd.publish(cmd)
+        self._publish_command(stamp, command)
         every = self.publish_every
         if every:
             self._state_counter += 1
@@ -737,11 +731,15 @@ class VelocityControllerNode(Node):
 
     def _publish_zero(self) -> Time:
         stamp = self._last_stamp
+        self._publish_command(stamp, 0.0)
+        return stamp
+
+    def _publish_command(self, stamp: Time, torque: float) -> None:
+        """``torque_cmd``: ``torque`` [N m] stamped with the sample it answers."""
         cmd = self._cmd
         cmd.header.stamp = stamp
-        cmd.effort = [0.0]
+        cmd.effort = [torque]
         self._pub_cmd.publish(cmd)
-        return stamp
 
     def _resume(self) -> None:
         self._tripped = False
