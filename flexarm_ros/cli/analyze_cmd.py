@@ -29,7 +29,8 @@
     ``topic``, ``experiment``, ``source``), ``files``, ``config``.
 
     Exit code 0 when at least one experiment was analysed (problems are reported, not fatal);
-    1 with ``ERROR: ...`` when nothing could be (the report is still written).
+    1 with ``ERROR: ...`` when nothing could be (the report is still written); 2 with one
+    ``ERROR: ...`` sentence when a plant file named in the configuration cannot be read.
 
 ``flexarm calibrate --frf FILE [--frf FILE ...] [--plant ROM.npz | --family] --out DIR
 [--modes N] [--scale stiffness|mass] [--config-dir DIR] [--domain z|s]``
@@ -58,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from flexarm_ros.errors import FlexarmError
+from flexarm_ros.errors import FlexarmError, PlantFileError
 
 __all__ = ["add_parser", "analyze_bag", "calibrate_files", "run_analyze", "run_calibrate"]
 
@@ -202,6 +203,12 @@ def analyze_bag(
     dict
         The ``analysis.json`` content (see the module docstring); ``analysed`` tells whether
         anything was analysed, ``error`` holds the reason when nothing was.
+
+    Raises
+    ------
+    PlantFileError
+        If the configuration names a plant file (``model.plant_file``) that cannot be read;
+        checked before the bag is read (``flexarm analyze`` exits with code 2).
     """
     from flexarm_ros.analysis import (  # noqa: PLC0415 - keep ``flexarm --help`` fast
         AnalysisIssue,
@@ -253,6 +260,16 @@ def analyze_bag(
         rep.say(f"wrote {out / 'analysis.json'} and {out / 'report.html'}")
         return summary
 
+    try:  # before the bag: a plant file named in the configuration that is unreadable is an
+        models = load_models(config_dir)  # input error (exit 2), not a missing model
+        summary["config"] = dict(models.sources)
+    except PlantFileError:
+        raise
+    except FlexarmError as err:
+        models = None
+        rep.issue(AnalysisIssue("no_model", f"The models could not be built ({err}); the "
+                                "FRFs are reported without model comparison, prediction or "
+                                "tuning."))
     rep.say(f"reading {bag_path}")
     try:
         bag = read_bag(bag_path, repair=False)
@@ -262,14 +279,6 @@ def analyze_bag(
         return finish(f"the bag cannot be read: {err}")
     n_msg = sum(t.count for t in bag.topics.values())
     rep.say(f"read {len(bag.topics)} topics, {n_msg} messages ({bag.storage})")
-    try:
-        models = load_models(config_dir)
-        summary["config"] = dict(models.sources)
-    except FlexarmError as err:
-        models = None
-        rep.issue(AnalysisIssue("no_model", f"The models could not be built ({err}); the "
-                                "FRFs are reported without model comparison, prediction or "
-                                "tuning."))
     try:
         exps = split_experiments(
             bag, default_load_position=None if models is None else models.default_load_position)

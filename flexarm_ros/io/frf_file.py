@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexarm_ros.errors import FrfFileError, IdentificationError
+from flexarm_ros.npz import read_npz
 
 __all__ = [
     "FRF_FILE_FORMAT",
@@ -330,29 +331,10 @@ def load_frf(path: str | Path) -> FrfData:
         wrong format or version, or holds inconsistent shapes or values; the message names the
         file and the problem.
     """
-    path = Path(path)
-    where = f"FRF file {str(path)!r}"
-    if not path.is_file():
-        msg = f"{where} does not exist."
-        raise FrfFileError(msg)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError, EOFError) as err:
-        msg = f"{where} is not a readable NPZ archive: {err}."
-        raise FrfFileError(msg) from err
-    missing = [k for k in ("omega", "frf", "variance", "metadata") if k not in arrays]
-    if missing:
-        msg = f"{where} lacks the required array(s) {missing!r}."
-        raise FrfFileError(msg)
-    try:
-        meta = json.loads(str(arrays["metadata"]))
-    except json.JSONDecodeError as err:
-        msg = f"{where} has metadata that is not JSON: {err}."
-        raise FrfFileError(msg) from err
-    if not isinstance(meta, dict):
-        msg = f"{where} has metadata that is not a JSON object."
-        raise FrfFileError(msg)
+    content = read_npz(path, what="FRF file", error=FrfFileError,
+                       required=("omega", "frf", "variance", "metadata"),
+                       kinds={"omega": "float", "frf": "complex", "variance": "float"})
+    arrays, meta, where = content.arrays, content.metadata, content.where
     if meta.get("format") != FRF_FILE_FORMAT:
         msg = f"{where} has format {meta.get('format')!r}, expected {FRF_FILE_FORMAT!r}."
         raise FrfFileError(msg)
@@ -364,13 +346,11 @@ def load_frf(path: str | Path) -> FrfData:
     if missing_keys:
         msg = f"{where} metadata lacks the key(s) {missing_keys!r}."
         raise FrfFileError(msg)
-    for key in ("omega", "variance"):
-        if not np.issubdtype(arrays[key].dtype, np.floating):
-            msg = f"{where}: array {key!r} must be float64, found {arrays[key].dtype}."
+    for key in ("output_names", "output_units"):
+        names = meta.get(key, [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            msg = f"{where}: metadata {key!r} must be a list of strings, found {names!r}."
             raise FrfFileError(msg)
-    if not np.issubdtype(arrays["frf"].dtype, np.complexfloating):
-        msg = f"{where}: array 'frf' must be complex, found {arrays['frf'].dtype}."
-        raise FrfFileError(msg)
     extra = meta.get("extra", {})
     if not isinstance(extra, dict):
         msg = f"{where}: metadata 'extra' must be a JSON object."

@@ -21,7 +21,6 @@ File format (``.npz``, see :func:`save_modal_data`):
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flexarm_ros.errors import ModelError, PlantFileError
+from flexarm_ros.npz import read_npz
 
 __all__ = [
     "MOTOR_ANGLE",
@@ -189,39 +189,10 @@ def load_modal_data(path: str | Path) -> ModalData:
         If the file is missing or unreadable, lacks a required array, or its arrays are
         inconsistent (the message names the array and the problem).
     """
-    path = Path(path)
-    if not path.is_file():
-        msg = f"Modal data file {str(path)!r} does not exist."
-        raise PlantFileError(msg)
-    arrays: dict[str, np.ndarray] = {}
-    single_array = False
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if isinstance(loaded, np.lib.npyio.NpzFile):
-            with loaded as npz:
-                arrays = {key: np.asarray(npz[key]) for key in npz.files}
-        else:  # a bare .npy array: readable, but not an archive
-            single_array = True
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        msg = f"Modal data file {str(path)!r} is not a readable NPZ archive: {err}."
-        raise PlantFileError(msg) from err
-    if single_array:
-        msg = (
-            f"Modal data file {str(path)!r} holds a single NumPy array (.npy), "
-            "not an NPZ archive."
-        )
-        raise PlantFileError(msg)
-    missing = [k for k in ("omega", "actuator", "sensors", "sensor_names") if k not in arrays]
-    if missing:
-        msg = f"Modal data file {str(path)!r} lacks the required array(s) {missing!r}."
-        raise PlantFileError(msg)
-    metadata: dict[str, Any] = {}
-    if "metadata" in arrays:
-        try:
-            metadata = json.loads(str(arrays["metadata"]))
-        except json.JSONDecodeError as err:
-            msg = f"Modal data file {str(path)!r} has metadata that is not JSON: {err}."
-            raise PlantFileError(msg) from err
+    content = read_npz(path, what="Modal data file", error=PlantFileError,
+                       required=("omega", "actuator", "sensors", "sensor_names"),
+                       kinds=dict.fromkeys(("omega", "actuator", "sensors"), "number"))
+    arrays, metadata = content.arrays, content.metadata
     try:
         return ModalData(
             arrays["omega"],
@@ -232,5 +203,5 @@ def load_modal_data(path: str | Path) -> ModalData:
             metadata,
         )
     except (ModelError, ValueError, TypeError) as err:
-        msg = f"Modal data file {str(path)!r} is inconsistent: {err}"
+        msg = f"{content.where} is inconsistent: {err}"
         raise PlantFileError(msg) from err

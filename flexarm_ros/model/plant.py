@@ -18,7 +18,6 @@ outputs ``motor_angle`` [rad], ``motor_velocity`` [rad/s], ``arm_acceleration`` 
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from flexarm_ros.errors import ModelError, PlantFileError
+from flexarm_ros.npz import read_npz
 
 __all__ = [
     "Plant",
@@ -274,45 +274,13 @@ def load_plant(path: str | Path) -> Plant:
     ------
     PlantFileError
         If the file is missing, is not an NPZ archive, lacks one of A, B, C, D, or holds
-        inconsistent shapes, non-finite entries or malformed metadata.
+        inconsistent shapes, non-finite entries or malformed metadata (the container checks of
+        :func:`flexarm_ros.npz.read_npz`, then :class:`Plant`'s).
     """
-    path = Path(path)
-    if not path.is_file():
-        msg = f"Plant file {str(path)!r} does not exist."
-        raise PlantFileError(msg)
-    arrays: dict[str, np.ndarray] = {}
-    single_array = False
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if isinstance(loaded, np.lib.npyio.NpzFile):
-            with loaded as data:
-                arrays = {key: np.asarray(data[key]) for key in data.files}
-        else:  # a bare .npy array: readable, but not an archive
-            single_array = True
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        msg = f"Plant file {str(path)!r} is not a readable NPZ archive: {err}."
-        raise PlantFileError(msg) from err
-    if single_array:
-        msg = f"Plant file {str(path)!r} holds a single NumPy array (.npy), not an NPZ archive."
-        raise PlantFileError(msg)
-    missing = [k for k in ("A", "B", "C", "D") if k not in arrays]
-    if missing:
-        msg = f"Plant file {str(path)!r} lacks the required array(s) {missing!r}."
-        raise PlantFileError(msg)
-    metadata: dict[str, Any] = {}
-    if "metadata" in arrays:
-        try:
-            metadata = json.loads(str(arrays["metadata"]))
-        except json.JSONDecodeError as err:
-            msg = f"Plant file {str(path)!r} has metadata that is not JSON: {err}."
-            raise PlantFileError(msg) from err
-        if not isinstance(metadata, dict):
-            msg = f"Plant file {str(path)!r} has metadata that is not a JSON object."
-            raise PlantFileError(msg)
-    for key in ("A", "B", "C", "D"):
-        if not np.issubdtype(arrays[key].dtype, np.number):
-            msg = f"Plant file {str(path)!r}: array {key} is not numeric ({arrays[key].dtype})."
-            raise PlantFileError(msg)
+    content = read_npz(path, what="Plant file", error=PlantFileError,
+                       required=("A", "B", "C", "D"),
+                       kinds=dict.fromkeys(("A", "B", "C", "D"), "number"))
+    arrays, metadata = content.arrays, content.metadata
     try:
         return Plant(
             arrays["A"],
@@ -327,5 +295,5 @@ def load_plant(path: str | Path) -> Plant:
             metadata=metadata,
         )
     except ModelError as err:
-        msg = f"Plant file {str(path)!r} is inconsistent: {err}"
+        msg = f"{content.where} is inconsistent: {err}"
         raise PlantFileError(msg) from err
