@@ -2,7 +2,8 @@
 
 Usage::
 
-    flexarm tune [--plant FILE ...] [--frf FILE ...] [--family [--plant-config FILE]]
+    flexarm tune [--plant FILE ... [--input NAME|INDEX] [--output NAME|INDEX]] [--frf FILE ...]
+                 [--family [--plant-config FILE]]
                  [--fixed FILE | --config FILE] [--constraint KIND:GAMMA ...]
                  [--criterion max_ki|max_ki_gain_margin|center] [--gain-margin FACTOR]
                  [--robust [--confidence P]] [--discrete | --no-discrete]
@@ -11,7 +12,9 @@ Usage::
 Plant set (at least one source; all are combined):
 
 * ``--plant FILE``: NPZ plant files (:func:`flexarm_ros.model.load_plant`), channel
-  ``torque -> motor_velocity``;
+  ``torque -> motor_velocity``, or the only channel of a plant without names, or the one that
+  ``--input NAME|INDEX`` / ``--output NAME|INDEX`` choose
+  (:func:`flexarm_ros.control.tuning.velocity_channel`);
 * ``--frf FILE``: FRF files (:func:`flexarm_ros.io.load_frf`), output ``motor_velocity``;
 * ``--family``: the analytical ROM family of the ``model`` block of ``config/plant_sim.yaml``
   (or ``--plant-config``) at its grid positions (eq. 46), as ``plant_sim`` builds it.
@@ -101,6 +104,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:  # noqa: ANN401
                      help="NPZ plant file (repeatable)")
     src.add_argument("--frf", type=Path, action="append", default=[], metavar="FILE",
                      help="FRF file (repeatable)")
+    src.add_argument("--input", metavar="NAME|INDEX",
+                     help="input of the --plant files' channel (default 'torque', or the only "
+                     "input of a plant without names)")
+    src.add_argument("--output", metavar="NAME|INDEX",
+                     help="output of the --plant files' channel (default 'motor_velocity', or "
+                     "the only output of a plant without names)")
     src.add_argument("--family", action="store_true",
                      help="the analytical ROM family of plant_sim's model block (eq. 46)")
     src.add_argument("--plant-config", type=Path, metavar="FILE",
@@ -142,7 +151,11 @@ def _plants(args: argparse.Namespace) -> list[Any]:
     elif args.plant_config is not None:
         msg = "--plant-config is only used with --family."
         raise ConfigError(msg)
-    plants.extend(load_model_plants(args.plant))
+    if (args.input is not None or args.output is not None) and not args.plant:
+        msg = "--input/--output choose the channel of --plant files; give --plant FILE."
+        raise ConfigError(msg)
+    plants.extend(load_model_plants(args.plant, input_signal=args.input,
+                                    output_signal=args.output))
     plants.extend(load_frf_plants(args.frf, confidence=args.confidence))
     if not plants:
         msg = "No plant given: use --plant FILE, --frf FILE and/or --family."

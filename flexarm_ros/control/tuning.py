@@ -108,6 +108,7 @@ __all__ = [
     "physical_frequency",
     "plant_label",
     "tune",
+    "velocity_channel",
     "velocity_path",
     "w_frequency",
     "w_plane_state_space",
@@ -341,11 +342,112 @@ def family_plants(
     return tuple(rom.plant for rom in family.members())
 
 
-def load_model_plants(paths: Sequence[str | Path]) -> tuple[Plant, ...]:
-    """Load NPZ plant files (:func:`flexarm_ros.model.load_plant`); label: position or stem."""
+def _channel_index(
+    names: tuple[str, ...], chosen: str | int | None, default: str, kind: str
+) -> tuple[int | None, str]:
+    """Index of the ``kind`` (``input``/``output``) ``chosen`` (name or index) or ``default``.
+
+    Returns ``(index, '')``, or ``(None, problem)`` when the plant does not say which one it is;
+    raises :class:`ControlError` when ``chosen`` does not exist.
+    """
+    count = len(names)
+    prefix = {"input": "u", "output": "y"}[kind]  # Plant's default names: the file has none
+    unnamed = names == tuple(f"{prefix}{i}" for i in range(count))
+    if chosen is None:
+        if default in names:
+            return names.index(default), ""
+        if unnamed and count == 1:  # another tool's SISO export: the velocity channel
+            return 0, ""
+        if unnamed:
+            return None, f"its {count} {kind}s have no names"
+        return None, f"it has no {kind} {default!r} (its {kind}s are {names!r})"
+    text = str(chosen).strip()
+    if text.isdigit():
+        if int(text) >= count:
+            msg = f"has {count} {kind}(s): {kind} index {int(text)} is out of range 0..{count - 1}"
+            raise ControlError(msg)
+        return int(text), ""
+    if text not in names:
+        msg = f"has no {kind} {text!r} (its {kind}s are {names!r})"
+        raise ControlError(msg)
+    return names.index(text), ""
+
+
+def velocity_channel(
+    plant: Plant,
+    *,
+    input_signal: str | int | None = None,
+    output_signal: str | int | None = None,
+    source: str = "The plant",
+) -> Plant:
+    """The SISO channel of ``plant`` that the velocity loop is tuned on, named torque -> velocity.
+
+    Parameters
+    ----------
+    plant : Plant
+        A plant, e.g. of a plant file (only A, B, C, D are required there).
+    input_signal, output_signal : str or int, optional
+        The channel's input and output by name or index. By default the input ``torque`` and
+        the output ``motor_velocity``; a side without names (the defaults ``u0``/``y0``…) with a
+        single signal is that signal (a SISO plant exported by another tool).
+    source : str
+        Subject of the error messages (``"The plant file 'p.npz'"``).
+
+    Returns
+    -------
+    Plant
+        The SISO plant with the input named ``torque`` and the output ``motor_velocity``;
+        ``metadata['channel']`` holds the original names ``{"input": ..., "output": ...}``.
+
+    Raises
+    ------
+    ControlError
+        If a chosen signal does not exist, or the plant does not say which channel it is (the
+        message names the arrays to add and the options that choose).
+    """
+    try:
+        col, in_problem = _channel_index(plant.input_names, input_signal, INPUT_NAME, "input")
+        row, out_problem = _channel_index(plant.output_names, output_signal, OUTPUT_NAME,
+                                          "output")
+    except ControlError as err:
+        msg = f"{source} {err}."
+        raise ControlError(msg) from err
+    if col is None or row is None:
+        problems = "; ".join(p for p in (in_problem, out_problem) if p)
+        add = " and ".join(
+            f"{array} (with {name!r})" for array, name, index in (
+                ("input_names", INPUT_NAME, col), ("output_names", OUTPUT_NAME, row))
+            if index is None)
+        msg = (f"{source} does not say which channel is {INPUT_NAME!r} -> {OUTPUT_NAME!r}: "
+               f"{problems}; add the string array(s) {add} to the file, or choose the channel "
+               "by name or index (flexarm tune --input/--output).")
+        raise ControlError(msg)
+    siso = plant.select(outputs=[plant.output_names[row]], inputs=[plant.input_names[col]])
+    metadata = dict(siso.metadata)
+    metadata["channel"] = {"input": plant.input_names[col], "output": plant.output_names[row]}
+    return Plant(siso.A, siso.B, siso.C, siso.D, input_names=(INPUT_NAME,),
+                 output_names=(OUTPUT_NAME,), state_names=siso.state_names,
+                 input_units=siso.input_units, output_units=siso.output_units,
+                 metadata=metadata)
+
+
+def load_model_plants(
+    paths: Sequence[str | Path],
+    *,
+    input_signal: str | int | None = None,
+    output_signal: str | int | None = None,
+) -> tuple[Plant, ...]:
+    """Load NPZ plant files (:func:`flexarm_ros.model.load_plant`); label: position or stem.
+
+    Each plant is reduced to its :func:`velocity_channel` (``input_signal``/``output_signal``
+    choose it by name or index; by default ``torque -> motor_velocity``, or the only channel of
+    a plant without names).
+    """
     plants = []
     for p in paths:
-        plant = load_plant(p)
+        plant = velocity_channel(load_plant(p), input_signal=input_signal,
+                                 output_signal=output_signal,
+                                 source=f"The plant file {str(p)!r}")
         if not plant.metadata.get("name") and not isinstance(
             plant.metadata.get("load_position"), int | float
         ):

@@ -12,7 +12,10 @@ simulator, other packages). It is a NumPy ``.npz`` archive with
   modal data, kept modes).
 
 Units are SI; the conventional signals of this package are the input ``torque`` [N m] and the
-outputs ``motor_angle`` [rad], ``motor_velocity`` [rad/s], ``arm_acceleration`` [m/s^2].
+outputs ``motor_angle`` [rad], ``motor_velocity`` [rad/s], ``arm_acceleration`` [m/s^2]. The
+tuner reads the channel ``torque -> motor_velocity``: a single-input single-output file without
+names is that channel, other channels are chosen by name or index
+(:func:`flexarm_ros.control.tuning.velocity_channel`, ``flexarm tune --input/--output``).
 """
 
 from __future__ import annotations
