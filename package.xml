@@ -23,8 +23,22 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- drive_bridge: CANopen CiA 402 over python-can (canopen itself installs from PyPI). -->
+  <!-- Keys of ros/rosdistro rosdep/python.yaml; the "-pip" keys install the PyPI package. -->
+  <!-- Bags: rosbags reads and writes rosbag2 (MCAP, sqlite3). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- MCAP records: mcap has no rosdep key of its own; mcap-ros2-support (pip) installs mcap,
+       and mcap installs lz4 and zstandard (compressed chunks), which have no Python keys. -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- python-control (import control): Kalman decomposition, minimal realisations; its
+       minreal needs slycot (SLICOT tb01pd). -->
+  <exec_depend>python-control-pip</exec_depend>
+  <exec_depend>python-slycot-pip</exec_depend>
+  <!-- drive_bridge: CANopen CiA 402 (canopen, pip) over python-can. -->
+  <exec_depend>canopen-pip</exec_depend>
   <exec_depend>python3-can</exec_depend>
+  <!-- fmpy (FMI 2.0 headers for the FMU of `flexarm model export`) has no rosdep key: it is
+       installed from PyPI (pip install fmpy, as requirements/requirements.txt does); only FMU
+       export needs it, and export_fmu says so when it is missing. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -30,13 +30,25 @@ SOURCE = REPO / PACKAGE
 CORE_SUBPACKAGES = ("model", "sim", "control", "ident", "io", "fea")
 # Adapter layers that the core must not import either (they pull in rclpy / ament).
 ADAPTER_PACKAGES = (f"{PACKAGE}.nodes", f"{PACKAGE}.cli")
-# Third-party modules with a rosdep key: the import name -> the key package.xml must list.
+# Third-party modules with a rosdep key: the import name -> the key package.xml must list
+# (keys of ros/rosdistro rosdep/base.yaml and python.yaml; "-pip" keys install from PyPI).
 ROSDEP_KEYS = {
     "numpy": "python3-numpy",
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "rosbags": "python3-rosbags-pip",
+    "control": "python-control-pip",
+    "canopen": "canopen-pip",
+    # mcap has no key of its own: mcap-ros2-support (pip) installs mcap, and mcap lz4 and
+    # zstandard (the MCAP chunk compressions), which have no Python rosdep keys either.
+    "mcap": "mcap-ros2-support",
+    "lz4": "mcap-ros2-support",
+    "zstandard": "mcap-ros2-support",
 }
+# Third-party modules without any rosdep key: package.xml must say in a comment that they are
+# installed from PyPI.
+PYPI_ONLY = ("fmpy",)
 _ROS_NAME = re.compile(
     r"^(rclpy|rcl|rcl_\w+|rcutils|rmw\w*|rosidl_\w+|ament_\w+|\w+_msgs|\w+_srvs|\w+_interfaces)$"
 )
@@ -158,6 +170,35 @@ def test_package_xml_lists_every_imported_ros_package(manifest) -> None:
         if module in importers and key not in depends
     }
     assert not missing_keys, f"package.xml lacks <exec_depend> rosdep keys: {missing_keys}"
+
+
+def test_package_xml_declares_every_third_party_import(manifest) -> None:
+    """Every top-level non-stdlib, non-ROS import of flexarm_ros/ has its rosdep key declared.
+
+    ``rosdep install --from-paths src`` on a Jazzy machine installs exactly the declared keys;
+    an import missing here is a module a user's installation lacks at run time.
+    """
+    depends = {d.name for d in manifest.exec_depends}
+    xml = (REPO / "package.xml").read_text(encoding="utf-8")
+    comments = " ".join(re.findall(r"<!--(.*?)-->", xml, flags=re.DOTALL))
+    third_party: dict[str, set[str]] = {}
+    for path in _python_files(SOURCE):
+        for module in imported_modules(path):
+            top = module.split(".")[0]
+            if (top and top != PACKAGE and top not in sys.stdlib_module_names
+                    and not is_ros_package(top)):
+                third_party.setdefault(top, set()).add(str(path.relative_to(REPO)))
+    assert {"numpy", "rosbags", "control"} <= set(third_party), "the import scan is broken"
+    unknown = {m: sorted(f) for m, f in third_party.items()
+               if m not in ROSDEP_KEYS and m not in PYPI_ONLY}
+    assert not unknown, (f"third-party imports without a rosdep key in this test (add the key "
+                         f"to ROSDEP_KEYS and package.xml, or to PYPI_ONLY): {unknown}")
+    undeclared = {f"{m} -> {ROSDEP_KEYS[m]}": sorted(f) for m, f in third_party.items()
+                  if m in ROSDEP_KEYS and ROSDEP_KEYS[m] not in depends}
+    assert not undeclared, f"package.xml lacks <exec_depend> for: {undeclared}"
+    unexplained = [m for m in third_party if m in PYPI_ONLY
+                   and not re.search(rf"\b{m}\b.*PyPI|PyPI.*\b{m}\b", comments)]
+    assert not unexplained, f"package.xml does not say that {unexplained} install from PyPI"
 
 
 def test_import_scan_sees_relative_and_nested_imports() -> None:
