@@ -57,7 +57,8 @@ class NpzContent:
     Attributes
     ----------
     arrays : dict of str to ndarray
-        Every array of the archive by name (``.npy`` suffix removed).
+        Every array of the archive by name (``.npy`` suffix removed); byte-string arrays are
+        decoded (UTF-8) to text.
     metadata : dict
         The JSON object of the ``metadata`` array; ``{}`` when the file has none.
     where : str
@@ -145,7 +146,10 @@ def read_npz(
         with np.load(path, allow_pickle=False) as npz:
             for key in npz.files:
                 try:
-                    arrays[key] = np.asarray(npz[key])
+                    value = np.asarray(npz[key])
+                    # Byte strings (other tools' names and metadata) as text.
+                    arrays[key] = (np.char.decode(value, "utf-8", "replace")
+                                   if value.dtype.kind == "S" else value)
                 except ValueError as err:
                     if "allow_pickle" not in str(err):
                         raise
@@ -165,11 +169,10 @@ def read_npz(
     metadata: dict[str, Any] = {}
     if "metadata" in arrays:
         raw = arrays["metadata"]
-        if raw.ndim != 0 or raw.dtype.kind not in "US":
+        if raw.ndim != 0 or raw.dtype.kind != "U":
             fail(f"has metadata that is not a 0-d string (dtype {raw.dtype}, shape {raw.shape})")
-        text = raw.item().decode("utf-8", "replace") if raw.dtype.kind == "S" else str(raw)
         try:
-            metadata = json.loads(text)
+            metadata = json.loads(str(raw))
         except json.JSONDecodeError as err:
             fail(f"has metadata that is not JSON: {err}", err)
         if not isinstance(metadata, dict):

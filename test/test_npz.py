@@ -74,8 +74,12 @@ def test_a_directory_and_a_missing_file_are_named(tmp_path: Path) -> None:
 
 def test_bytes_metadata_and_names_from_another_tool_are_read(tmp_path: Path) -> None:
     path = tmp_path / "bytes.npz"
-    np.savez(path, **{**plant_arrays(), "metadata": np.array(b'{"load_position": 0.19}')})
+    np.savez(path, **{**plant_arrays(), "metadata": np.array(b'{"load_position": 0.19}'),
+                      "input_names": np.array([b"torque"]),
+                      "output_names": np.array([b"motor_velocity"])})
     content = read_npz(path, what="Plant file", error=PlantFileError, required=("A",))
     assert content.metadata == {"load_position": 0.19}
     assert content.where == f"Plant file {str(path)!r}"
-    assert load_plant(path).metadata == {"load_position": 0.19}
+    plant = load_plant(path)
+    assert plant.metadata == {"load_position": 0.19}
+    assert plant.input_names == ("torque",) and plant.output_names == ("motor_velocity",)
