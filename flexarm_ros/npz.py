@@ -71,11 +71,9 @@ class NpzContent:
 
 
 def _looks_like_text(head: bytes) -> bool:
-    try:
-        text = head.decode("utf-8")
-    except UnicodeDecodeError:
-        return False
-    return all(c.isprintable() or c in "\t\r\n" for c in text)
+    text = head.decode("utf-8", "ignore")  # the head may end inside a multi-byte character
+    return len(text.encode("utf-8")) >= len(head) - 3 and all(
+        c.isprintable() or c in "\t\r\n" for c in text)
 
 
 def read_npz(
@@ -136,7 +134,7 @@ def read_npz(
     if head.startswith(_NPY_MAGIC):
         fail("holds a single NumPy array (.npy), not an NPZ archive of named arrays")
     if not head.startswith(_ZIP_MAGICS):
-        kind = (f"it is a text file (starting {head[:24].decode('utf-8')!r})"
+        kind = (f"it is a text file (starting {head[:24].decode('utf-8', 'replace')!r})"
                 if _looks_like_text(head) else
                 f"it is not a zip archive (it starts with the bytes {head[:8]!r})")
         fail(f"is not a readable NPZ archive: {kind}")
