@@ -18,7 +18,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from flexarm_ros import __version__
-from flexarm_ros.cli import analyze_cmd, demo_cmd, model_cmd, tune_cmd
+from flexarm_ros.cli import analyze_cmd, bag_cmd, demo_cmd, model_cmd, tune_cmd
 from flexarm_ros.errors import FlexarmError
 
 if TYPE_CHECKING:
@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 
 #: Modules that each register one top-level subcommand through ``add_parser(subparsers)``.
-COMMAND_MODULES: tuple[ModuleType, ...] = (model_cmd, demo_cmd, tune_cmd, analyze_cmd)
+COMMAND_MODULES: tuple[ModuleType, ...] = (model_cmd, demo_cmd, tune_cmd, analyze_cmd, bag_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

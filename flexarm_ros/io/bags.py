@@ -15,16 +15,19 @@ A directory ``NAME/`` with ``metadata.yaml`` and one or more storage files ``NAM
 Crash safety
 ------------
 :meth:`BagWriter.flush` makes every message written so far durable against the death of the
-process: MCAP finishes the open chunk and writes it with its message indexes (the ``mcap``
-library's ``Writer.flush``); sqlite3 commits (WAL journal). The recorder node flushes every
-``flush_period`` (0.1 s by default). A killed writer leaves a bag without ``metadata.yaml`` and
-an MCAP file without summary and footer: :func:`recover` scans such a file linearly, cuts off an
-incomplete record at its end, appends the summary section and footer (the file is then a
-complete MCAP file that any reader, rosbags and ``ros2 bag`` included, opens) and rebuilds
-``metadata.yaml``. :func:`read_bag` calls it automatically. Only messages written after the last
-flush are lost. While a writer has a storage file open it holds an exclusive ``flock`` on it,
-so that recovery never touches a bag that is still being recorded (the reader then reads what
-was flushed, without repairing).
+process and leaves a bag that opens as it stands: MCAP finishes the open chunk, writes it with
+its message indexes and a live summary section and footer behind them (the file ends in a valid
+footer at every instant, see :class:`_McapFile`); sqlite3 commits (WAL journal); and an interim
+``metadata.yaml`` (marked ``custom_data: {flexarm_ros.writer: recording}``) lists the files and
+counts flushed so far. So rosbags and ``ros2 bag`` read a killed bag up to its last flush without
+any repair. The recorder node flushes every ``flush_period`` (0.1 s by default). :func:`recover`
+(``flexarm bag recover BAG``) turns such a bag into a closed one: it scans each MCAP file
+linearly up to the end of its data, cuts off an incomplete record and the live tail, appends the
+summary section and footer, and rebuilds ``metadata.yaml`` (also for a bag whose
+``metadata.yaml`` is missing, e.g. from another writer). :func:`read_bag` calls it
+automatically. Messages written after the last flush are lost. While a writer has a storage file
+open it holds an exclusive ``flock`` on it, so that recovery never touches a bag that is still
+being recorded (the reader then reads what was flushed, without repairing).
 
 Reading
 -------
@@ -42,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import functools
+import io
 import json
 import os
 import re
@@ -89,11 +93,13 @@ __all__ = [
     "BagData",
     "BagIssue",
     "BagWriter",
+    "WRITER_STATE_KEY",
     "TopicData",
     "find_msgdef",
     "make_qos",
     "read_bag",
     "recover",
+    "recover_with_notes",
 ]
 
 #: rosbag2 metadata version written (Jazzy).
@@ -120,10 +126,15 @@ Int64Array = NDArray[np.int64]
 
 _NS = 1_000_000_000
 _INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE as rosbag2 writes it
+#: ``custom_data`` key of ``metadata.yaml`` that marks a bag whose writer has not closed it.
+WRITER_STATE_KEY = "flexarm_ros.writer"
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 7, 0x0C, 0x0F
 _REC = struct.Struct("<BQ")
+_FOOTER_SIZE = 9 + 20 + 8  # footer record + closing magic
+_PAGE = 4096
+_LIVE_GUARD = 64  # zero bytes between the data and the live summary slots
 _MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
 _STAMPED = ("sensor_msgs/msg/JointState", "sensor_msgs/msg/Imu", "rosgraph_msgs/msg/Clock")
 
@@ -325,6 +336,17 @@ def _pmap(values: Mapping[str, str]) -> bytes:
     return struct.pack("<I", len(body)) + body
 
 
+class _OffsetBuffer(io.BytesIO):
+    """An in-memory file whose ``tell()`` counts from ``base`` (bytes destined for ``base``)."""
+
+    def __init__(self, base: int) -> None:
+        super().__init__()
+        self.base = base
+
+    def tell(self) -> int:
+        return self.base + super().tell()
+
+
 class _McapFile:
     """One MCAP storage file (``ros2`` profile), written record by record.
 
@@ -333,18 +355,44 @@ class _McapFile:
     for a recorder at 15 000 messages/s on two cores). Schemas and channels are written as
     records of the data section, outside chunks; each chunk is followed by its message
     indexes; :func:`_write_summary` writes the summary section with ``mcap.records``.
+
+    Live summary (crash safety)
+    ---------------------------
+    Every :meth:`flush` leaves a complete MCAP file behind, so that a reader that needs the
+    summary and footer (rosbags, ``ros2 bag``) opens a bag whose writer was killed, up to the
+    last flush, without :func:`recover`. While the file is open its layout is::
+
+        magic, header, data records (contiguous) | zeros | slot A | slot B | footer + magic
+
+    The file end is a fixed, page-aligned offset (``eof``) that holds the footer. Data records
+    are written below the zero gap; each flush writes DataEnd + summary section of everything
+    flushed so far into the slot not in use, then rewrites the 37-byte footer so that its
+    summary offset points to that slot. The footer never straddles a page, so the kernel
+    writes it whole or not at all (a fatal signal is only acted on between pages): at every
+    instant the file ends in a valid footer pointing to a complete summary. When the data
+    would reach the slots, the file grows: the footer is first written at the new end (still
+    pointing to the committed summary), then the committed state is summarised into a slot at
+    the new end, and only then may data overwrite the old slots. Readers that walk the data
+    section (:func:`_scan_mcap`) stop at the zero gap. :meth:`close` cuts the file at the end
+    of its data and writes the final metadata record, summary and footer there, so a finished
+    file has no gap and no stale summaries (a kill during close leaves a file for
+    :func:`recover`).
     """
 
     suffix = ".mcap"
 
     def __init__(self, path: Path, compression: Compression, chunk_size: int) -> None:
         self.path = path
-        self.fh = path.open("xb")
+        self.fh = path.open("xb", buffering=0)
         _lock(self.fh)
+        self.fd = self.fh.fileno()
         self.compression = "" if compression == "none" else compression
         self.chunk_size = chunk_size
-        self.fh.write(_MAGIC)
-        self.fh.write(_rec(_OP_HEADER, _pstr("ros2") + _pstr("flexarm_ros BagWriter")))
+        self.data_pos = 0  # end of the data records
+        self.eof = 0  # live layout: offset of the file end (0: no live summary written yet)
+        self.slot_size = 0
+        self.slot = 0  # the slot the next live summary goes to
+        self.footer = b""  # the footer in force (live layout)
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
         self.schema_of: dict[str, int] = {}
         self.channels: dict[int, tuple[str, int, str, dict[str, str]]] = {}
@@ -353,8 +401,75 @@ class _McapFile:
         self.t_max: dict[int, int] = {}
         self.chunks: list[_ChunkInfo] = []
         self.metadata: list[tuple[int, int, str]] = []
+        self._append(_MAGIC + _rec(_OP_HEADER, _pstr("ros2") + _pstr("flexarm_ros BagWriter")))
         self._reset_chunk()
 
+    # ------------------------------------------------------------------ raw writes
+    def _pwrite(self, data: bytes | bytearray | memoryview, offset: int) -> None:
+        view = memoryview(data)
+        while view.nbytes:
+            done = os.pwrite(self.fd, view, offset)
+            view, offset = view[done:], offset + done
+
+    def _tail_start(self) -> int:
+        """Lowest offset that data records may not reach (the guard below the slots)."""
+        return self.eof - _FOOTER_SIZE - 2 * self.slot_size - _LIVE_GUARD
+
+    def _append(self, data: bytes | bytearray) -> int:
+        """Write data records at the end of the data section; returns their offset."""
+        start = self.data_pos
+        if self.eof and start + len(data) > self._tail_start():
+            self._grow(start + len(data), self.slot_size)
+        self._pwrite(data, start)
+        self.data_pos = start + len(data)
+        return start
+
+    def _summary(self, base: int, metadata: Sequence[tuple[int, int, str]]) -> bytes:
+        """DataEnd, summary section, footer and magic as they would stand at offset ``base``."""
+        buf = _OffsetBuffer(base)
+        _write_summary(buf, self.schemas, self.channels, self.chunks, self.counts,
+                       self.t_min, self.t_max, metadata)
+        return buf.getvalue()
+
+    def _slot_offset(self, slot: int) -> int:
+        return self.eof - _FOOTER_SIZE - (2 - slot) * self.slot_size
+
+    def _commit(self) -> None:
+        """Summarise everything written into the free slot, then point the footer to it."""
+        while True:
+            offset = self._slot_offset(self.slot) if self.eof else 0
+            blob = self._summary(offset, self.metadata)
+            if self.eof and len(blob) - _FOOTER_SIZE <= self.slot_size:
+                break
+            self._grow(self.data_pos, len(blob))
+        self._pwrite(blob[:-_FOOTER_SIZE], offset)
+        self.footer = blob[-_FOOTER_SIZE:]
+        self._pwrite(self.footer, self.eof - _FOOTER_SIZE)
+        self.slot ^= 1
+
+    def _grow(self, data_end: int, summary_size: int) -> None:
+        """Move the live tail up so that data up to ``data_end`` and a summary of
+        ``summary_size`` bytes fit below it."""
+        slot = max(self.slot_size, -(-2 * (summary_size + 4096) // _PAGE) * _PAGE)
+        room = max(2 * self.chunk_size, data_end)  # geometric growth of the data area
+        eof = -(-(data_end + room + _LIVE_GUARD + 2 * slot + _FOOTER_SIZE) // _PAGE) * _PAGE
+        committed = bool(self.footer)
+        old_tail, old_eof = (self._tail_start(), self.eof) if self.eof else (0, 0)
+        if committed:
+            # 1. the footer at the new end, still pointing to the committed summary (which lies
+            #    below the new end and is not touched until step 2 has replaced it)
+            self._pwrite(self.footer, eof - _FOOTER_SIZE)
+        self.eof, self.slot_size, self.slot = eof, slot, 0
+        if committed:
+            # 2. the committed state summarised into a slot at the new end; from now on data
+            #    may overwrite the old slots
+            self._commit()
+        if old_eof:
+            # 3. the old slots and footer zeroed: the data section stays followed by zeros, so
+            #    a linear scan of a killed file stops at the end of the data
+            self._pwrite(bytes(old_eof - old_tail), old_tail)
+
+    # ------------------------------------------------------------------ records
     def _reset_chunk(self) -> None:
         self.chunk = bytearray()
         self.index: dict[int, list[int]] = {}
@@ -367,14 +482,14 @@ class _McapFile:
             self.schema_of[topic.msgtype] = sid
             self.schemas[sid] = (topic.msgtype, "ros2msg", topic.msgdef.encode("utf-8"))
             data = self.schemas[sid][2]
-            self.fh.write(_rec(_OP_SCHEMA, struct.pack("<H", sid) + _pstr(topic.msgtype)
-                               + _pstr("ros2msg") + struct.pack("<I", len(data)) + data))
+            self._append(_rec(_OP_SCHEMA, struct.pack("<H", sid) + _pstr(topic.msgtype)
+                              + _pstr("ros2msg") + struct.pack("<I", len(data)) + data))
         sid = self.schema_of[topic.msgtype]
         meta = {"offered_qos_profiles": _qos_yaml(topic.qos), "topic_type_hash": topic.rihs01}
         self.channels[topic.id] = (topic.name, sid, "cdr", meta)
         self.counts[topic.id] = 0
-        self.fh.write(_rec(_OP_CHANNEL, struct.pack("<HH", topic.id, sid) + _pstr(topic.name)
-                           + _pstr("cdr") + _pmap(meta)))
+        self._append(_rec(_OP_CHANNEL, struct.pack("<HH", topic.id, sid) + _pstr(topic.name)
+                          + _pstr("cdr") + _pmap(meta)))
 
     def write(self, topic: _Topic, log_time: int, data: bytes, publish_time: int) -> None:
         chunk = self.chunk
@@ -408,25 +523,28 @@ class _McapFile:
             packed = lz4.frame.compress(raw)
         body = (struct.pack("<QQQI", self.c_min, self.c_max, len(raw), zlib.crc32(raw))
                 + _pstr(self.compression) + struct.pack("<Q", len(packed)))
-        start = self.fh.tell()
-        self.fh.write(_REC.pack(_OP_CHUNK, len(body) + len(packed)))
-        self.fh.write(body)
-        self.fh.write(packed)
-        info = _ChunkInfo(start, self.fh.tell() - start, self.c_min, self.c_max,
-                          self.compression, len(packed), len(raw))
-        index_start = self.fh.tell()
+        out = bytearray(_REC.pack(_OP_CHUNK, len(body) + len(packed)))
+        out += body
+        out += packed
+        chunk_length = len(out)
+        index_offsets: dict[int, int] = {}
+        stats: list[tuple[int, int, int, int]] = []
         for cid, pairs in self.index.items():
-            info.index_offsets[cid] = self.fh.tell()
+            index_offsets[cid] = len(out)
             arr = np.asarray(pairs, dtype=np.uint64)
-            self.fh.write(_rec(_OP_MESSAGE_INDEX, struct.pack("<HI", cid, arr.nbytes)
-                               + arr.astype("<u8").tobytes()))
-            n = arr.size // 2
-            self.counts[cid] = self.counts.get(cid, 0) + n
+            out += _rec(_OP_MESSAGE_INDEX, struct.pack("<HI", cid, arr.nbytes)
+                        + arr.astype("<u8").tobytes())
             times = arr[0::2].astype(np.int64)
-            lo, hi = int(times.min()), int(times.max())
+            stats.append((cid, arr.size // 2, int(times.min()), int(times.max())))
+        start = self._append(out)
+        info = _ChunkInfo(start, chunk_length, self.c_min, self.c_max,
+                          self.compression, len(packed), len(raw))
+        info.index_offsets = {cid: start + at for cid, at in index_offsets.items()}
+        info.index_length = len(out) - chunk_length
+        for cid, n, lo, hi in stats:
+            self.counts[cid] = self.counts.get(cid, 0) + n
             self.t_min[cid] = min(self.t_min.get(cid, lo), lo)
             self.t_max[cid] = max(self.t_max.get(cid, hi), hi)
-        info.index_length = self.fh.tell() - index_start
         self.chunks.append(info)
         self._reset_chunk()
 
@@ -437,20 +555,21 @@ class _McapFile:
 
     def flush(self, *, fsync: bool) -> None:
         self._finish_chunk()
-        self.fh.flush()
+        self._commit()
         if fsync:
-            os.fsync(self.fh.fileno())
+            os.fsync(self.fd)
 
     def close(self, metadata_text: str) -> None:
         self._finish_chunk()
-        start = self.fh.tell()
-        self.fh.write(_rec(_OP_METADATA, _pstr("rosbag2")
-                           + _pmap({"serialized_metadata": metadata_text})))
-        self.metadata.append((start, self.fh.tell() - start, "rosbag2"))
-        _write_summary(self.fh, self.schemas, self.channels, self.chunks, self.counts,
-                       self.t_min, self.t_max, self.metadata)
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        # the live tail (zero gap, slots, footer) is cut off: the finished file ends in its
+        # data, the metadata record, the summary and the footer
+        self.fh.truncate(self.data_pos)
+        self.eof = 0
+        start = self._append(_rec(_OP_METADATA, _pstr("rosbag2")
+                                  + _pmap({"serialized_metadata": metadata_text})))
+        self.metadata.append((start, self.data_pos - start, "rosbag2"))
+        self._pwrite(self._summary(self.data_pos, self.metadata), self.data_pos)
+        os.fsync(self.fd)
         self.fh.close()
 
 
@@ -516,8 +635,12 @@ class _Sqlite3File:
 
     def flush(self, *, fsync: bool) -> None:
         self.conn.execute("COMMIT")
-        if fsync:
-            self.conn.execute("PRAGMA wal_checkpoint(FULL)")
+        # Copy the committed WAL frames into the database file: rosbags opens .db3 files with
+        # ``immutable=1``, which ignores the WAL, so without this a killed bag has no tables
+        # for it. (SQLite itself and ``ros2 bag`` read the WAL; a kill during the checkpoint
+        # can leave the database file mid-copy for an immutable reader: `flexarm bag recover`.)
+        self.conn.execute("PRAGMA wal_checkpoint(FULL)" if fsync else
+                          "PRAGMA wal_checkpoint(PASSIVE)")
         self.conn.execute("BEGIN")
 
     def close(self, metadata_text: str) -> None:
@@ -552,6 +675,7 @@ def _bag_info(
     files: Sequence[_FileStats],
     topics: Sequence[tuple[str, str, Sequence[Qos] | list[dict[str, Any]], str, int]],
     compression: str = "",
+    custom_data: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` mapping (metadata version 9)."""
     counted = [f for f in files if f.count]
@@ -594,7 +718,7 @@ def _bag_info(
             }
             for f in files
         ],
-        "custom_data": {},
+        "custom_data": dict(custom_data or {}),
         "ros_distro": "jazzy",
     }
 
@@ -672,6 +796,8 @@ class BagWriter:
         self._closed = False
         self._flushed = 0
         self._written = 0
+        #: Extra ``custom_data`` entries (str → str) written into ``metadata.yaml``.
+        self.custom_data: dict[str, str] = {}
 
     # ------------------------------------------------------------------ life cycle
     def open(self) -> BagWriter:
@@ -754,6 +880,7 @@ class BagWriter:
             storage=self.storage,
             files=self._files,
             topics=[(t.name, t.msgtype, t.qos, t.rihs01, t.total) for t in self._topics.values()],
+            custom_data=self.custom_data,
         )
 
     def split(self) -> Path:
@@ -776,9 +903,27 @@ class BagWriter:
         return self.path
 
     def flush(self) -> int:
-        """Make every message written so far durable; returns their number."""
-        self._require().flush(fsync=self.fsync)
+        """Make every message written so far durable; returns their number.
+
+        After a flush the bag is readable as it stands if the process dies: an MCAP storage
+        file ends in a summary and footer of everything flushed (see :class:`_McapFile`), an
+        sqlite3 file has committed, and ``metadata.yaml`` lists the files and counts so far,
+        marked ``custom_data: {flexarm_ros.writer: recording}`` (:data:`WRITER_STATE_KEY`)
+        until :meth:`close` replaces it.
+        """
+        file = self._require()
+        file.flush(fsync=self.fsync)
         self._flushed = self._written
+        current = _FileStats(file.path.name)
+        for n, lo, hi in file.stats():
+            current.add(lo, hi, n)
+        info = _bag_info(
+            storage=self.storage,
+            files=[*self._files[:-1], current],
+            topics=[(t.name, t.msgtype, t.qos, t.rihs01, t.total) for t in self._topics.values()],
+            custom_data={**self.custom_data, WRITER_STATE_KEY: "recording"},
+        )
+        _write_metadata(self.path, info)
         return self._flushed
 
     # ------------------------------------------------------------------ topics
@@ -1254,7 +1399,7 @@ class _Scanner:
         while pos + 9 <= size:
             op, ln = _REC.unpack_from(mm, pos)
             end = pos + 9 + ln
-            if end > size:
+            if end > size or op == 0:  # op 0: the zero gap of a live file (see _McapFile)
                 break
             if op == _OP_MESSAGE_INDEX and scan.chunks:
                 (cid,) = struct.unpack_from("<H", mm, pos + 9)
@@ -1636,6 +1781,12 @@ def recover(path: str | Path, *, finalise: bool = True) -> Path:
     return _recover(Path(path), finalise=finalise)[0]
 
 
+def recover_with_notes(path: str | Path) -> tuple[Path, list[str]]:
+    """:func:`recover` (finalising), also returning one sentence per storage file on what was
+    found and done (messages kept, bytes cut off, summary appended or already complete)."""
+    return _recover(Path(path), finalise=True)
+
+
 def _recover(directory: Path, *, finalise: bool) -> tuple[Path, list[str]]:
     """:func:`recover`, also returning one note per storage file on what was found."""
     if not directory.is_dir():
@@ -1834,6 +1985,16 @@ def _check_stamps(topic: TopicData, issues: list[BagIssue]) -> None:
         )))
 
 
+def _written_while_recording(meta: Path) -> bool:
+    """True if ``metadata.yaml`` is the interim one of :meth:`BagWriter.flush` (not closed)."""
+    try:
+        loaded = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
+        custom = loaded["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return False
+    return isinstance(custom, dict) and custom.get(WRITER_STATE_KEY) == "recording"
+
+
 def read_bag(
     path: str | Path,
     topics: Iterable[str] | None = None,
@@ -1876,17 +2037,17 @@ def read_bag(
     if path.is_dir():
         meta = path / "metadata.yaml"
         files = _storage_files(path)
-        if not meta.is_file() and files:
+        if not (meta.is_file() and not _written_while_recording(meta)) and files:
             busy = [p.name for p in files if _in_use(p)]
             if busy:
                 issues.append(BagIssue("recording", None, (
                     f"Bag {str(path)!r} is still being recorded ({', '.join(busy)} locked by "
-                    "its writer) and has no metadata.yaml yet; read the messages flushed so far."
+                    "its writer) and is not closed yet; read the messages flushed so far."
                 )))
             elif repair:
                 _, notes = _recover(path, finalise=True)
                 issues.append(BagIssue("recovered", None, (
-                    f"Bag {str(path)!r} had no metadata.yaml (its writer did not close it); "
+                    f"Bag {str(path)!r} was not closed by its writer (no final metadata.yaml); "
                     f"rebuilt it from its storage files ({'; '.join(notes)}). Messages written "
                     "after the writer's last flush are lost."
                 )))

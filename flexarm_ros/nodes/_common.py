@@ -23,6 +23,8 @@ from rclpy.qos import (
 
 __all__ = [
     "MOTOR_JOINT",
+    "RECORDED_DEPTH",
+    "clock_qos",
     "command_qos",
     "command_subscription_qos",
     "declare",
@@ -48,15 +50,31 @@ def sensor_qos(reliable: bool) -> QoSProfile:
     if not reliable:
         return qos_profile_sensor_data
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
+        history=HistoryPolicy.KEEP_LAST, depth=RECORDED_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE,
     )
+
+
+#: History depth of every reliable per-sample topic the recorder or the estimator reads: a
+#: reliable keep-last writer overwrites what a stalled reader has not acknowledged, so the
+#: history must hold the reader's worst stall (1000 samples = 0.2 s at 5 kHz; with depth 10 a
+#: recorder stopped (SIGSTOP) for 0.5 s lost 16 of 1500 torque_cmd messages at 1 kHz; with 1000
+#: none, test_recorder.py).
+RECORDED_DEPTH = 1000
 
 
 def command_qos() -> QoSProfile:
-    """QoS of command topics (``torque_cmd``, setpoints): reliable, keep last 10."""
+    """QoS of command topics (``torque_cmd``, setpoints): reliable, keep last
+    :data:`RECORDED_DEPTH` (they are recorded)."""
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
+        history=HistoryPolicy.KEEP_LAST, depth=RECORDED_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE,
     )
+
+
+def clock_qos() -> QoSProfile:
+    """QoS of ``/clock`` from a lock-step plant: reliable, keep last :data:`RECORDED_DEPTH`."""
+    return command_qos()
 
 
 def command_subscription_qos(lock_step: bool) -> QoSProfile:

@@ -70,6 +70,7 @@ from flexarm_ros.io.cia402 import (
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
+    clock_qos,
     command_subscription_qos,
     declare,
     run_node,
@@ -99,7 +100,8 @@ class DriveBridgeNode(Node):
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         self._pub_faults = self.create_publisher(String, "~/faults", faults_qos)
-        self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
+        self._pub_clock = (self.create_publisher(Clock, "/clock", clock_qos()) if self.lock_step
+                           else None)
         self._command_topic = "torque_cmd" if self.mode is DriveMode.CST else "velocity_cmd"
         self.create_subscription(JointState, self._command_topic, self._on_command,
                                  command_subscription_qos(self.lock_step))

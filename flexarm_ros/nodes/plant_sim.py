@@ -60,6 +60,7 @@ from flexarm_ros.model.rom import ActuatorModel
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
+    clock_qos,
     command_subscription_qos,
     declare,
     run_node,
@@ -83,7 +84,8 @@ class PlantSimNode(Node):
         self._pub_joint = self.create_publisher(JointState, "joint_states", qos)
         self._pub_accel = self.create_publisher(Imu, "accel", qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
-        self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
+        self._pub_clock = (self.create_publisher(Clock, "/clock", clock_qos()) if self.lock_step
+                           else None)
         self.create_subscription(JointState, "torque_cmd", self._on_command,
                                  command_subscription_qos(self.lock_step))
         self.lock_step_timeouts = 0

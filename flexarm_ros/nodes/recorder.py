@@ -51,7 +51,25 @@ file of the same bag. With ``autostart`` (default) recording starts at once.
 
 ``~/status`` (std_msgs/String, JSON, published after every flush and every discovery round):
 recording, bag, file, messages written, flushed, per-topic counts and flushed counts, subscribed
-topics with type and reliability, topics still waiting for a publisher.
+topics with type and reliability, topics still waiting for a publisher, and
+``detected_losses``.
+
+Detected losses
+---------------
+DDS does not tell a reader what a keep-last history overwrote before delivery. For the topics
+of ``loss_topics`` (one stamped message per sample: ``joint_states``, ``accel``, ``torque_cmd``,
+``/clock``) the recorder counts the messages missing between consecutive header stamps
+(:class:`flexarm_ros.io.losses.StampLossDetector`: period = median stamp step, a step of m
+periods = m − 1 lost, re-sent stamps counted as duplicates). The counts per topic are in
+``~/status`` (``detected_losses``) and in the bag's ``metadata.yaml`` under ``custom_data``
+``flexarm_ros.detected_losses`` (JSON), refreshed at every flush; the first new loss is logged
+as a warning (throttled).
+
+Killed recorder
+---------------
+Every flush leaves a bag that rosbags and ``ros2 bag`` open as it stands (MCAP live summary and
+an interim ``metadata.yaml``, see :mod:`flexarm_ros.io.bags`); ``flexarm bag recover BAG`` makes
+it a closed bag.
 """
 
 from __future__ import annotations
@@ -85,9 +103,10 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import FlexarmError
 from flexarm_ros.io.bags import BagWriter, find_msgdef
+from flexarm_ros.io.losses import StampLossDetector, stamp_ns
 from flexarm_ros.nodes._common import declare, run_node
 
-__all__ = ["DEFAULT_TOPICS", "RecorderNode", "main", "offered_qos"]
+__all__ = ["DEFAULT_LOSS_TOPICS", "DEFAULT_TOPICS", "RecorderNode", "main", "offered_qos"]
 
 #: Everything the flexarm graph publishes (relative names; ``/clock`` is global).
 DEFAULT_TOPICS = (
@@ -103,6 +122,13 @@ DEFAULT_TOPICS = (
     "/clock",
     "plant_sim/status",
 )
+
+
+#: Topics with one stamped message per sample, checked for lost messages (stamp gaps).
+DEFAULT_LOSS_TOPICS = ("joint_states", "accel", "torque_cmd", "/clock")
+
+#: ``custom_data`` key of the bag's ``metadata.yaml`` with the detected losses (JSON).
+LOSSES_KEY = "flexarm_ros.detected_losses"
 
 
 def _qos_time(duration: Any) -> QosTime:  # noqa: ANN401 - rclpy Duration
@@ -159,6 +185,9 @@ class RecorderNode(Node):
         self._flushed_topics: dict[str, int] = {}
         self._last_flush = 0.0
         self._closed: list[str] = []
+        self._loss_topics = {self._resolve(t) for t in self.loss_topics}
+        self._losses: dict[str, StampLossDetector] = {}
+        self._warned_missing = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self.create_service(Trigger, "~/start", self._srv_start)
@@ -186,6 +215,12 @@ class RecorderNode(Node):
             read_only=True,
         ))
         self.topic_types = [t for t in self.topic_types if t]
+        self.loss_topics = [t for t in declare(
+            self, "loss_topics", list(DEFAULT_LOSS_TOPICS),
+            "Recorded topics with one stamped message per sample: gaps in their header stamps "
+            "are counted as lost messages (~/status 'detected_losses', metadata.yaml).",
+            read_only=True,
+        ) if t]
         self.output = str(declare(
             self, "output", "",
             "Bag directory ('' = flexarm_<date>-<time>); _1, _2 … appended if it exists.",
@@ -260,6 +295,8 @@ class RecorderNode(Node):
         self._writer = writer
         self._ids = {}
         self._flushed_topics = {}
+        self._losses = {}
+        self._warned_missing = 0
         for topic in self._subs:
             self._register(topic)
         self.get_logger().info(f"recording to {writer.path}")
@@ -272,6 +309,7 @@ class RecorderNode(Node):
             raise FlexarmError(msg)
         writer, self._writer = self._writer, None
         self._ids = {}
+        self._note_losses(writer)
         count = writer.message_count
         path = writer.close()
         self._closed.append(str(path))
@@ -285,6 +323,8 @@ class RecorderNode(Node):
         self._ids[topic] = self._writer.add_topic(
             topic, msgtype, offered_qos=qos, msgdef=msgdef, rihs01=rihs01
         )
+        if topic in self._loss_topics:
+            self._losses[topic] = StampLossDetector()
 
     def _on_message(self, topic: str, data: bytes, info: Any = None) -> None:  # noqa: ANN401
         """Write the message, then drain what else is queued on the subscription.
@@ -295,6 +335,7 @@ class RecorderNode(Node):
         """
         writer = self._writer
         tid = self._ids.get(topic)
+        losses = self._losses.get(topic)
         sub = self._subs[topic][0] if topic in self._subs and self._drain else None
         clock = self.get_clock()
         for _ in range(self.drain_limit):
@@ -302,6 +343,10 @@ class RecorderNode(Node):
                 now = clock.now().nanoseconds
                 source = info.get("source_timestamp") if isinstance(info, dict) else None
                 writer.write(tid, now, data, publish_time=int(source) if source else now)
+                if losses is not None:
+                    stamp = stamp_ns(data)
+                    if stamp is not None:
+                        losses.add(stamp)
             if sub is None:
                 return
             with sub.handle:
@@ -317,6 +362,7 @@ class RecorderNode(Node):
         if self._writer is None:
             return
         try:
+            self._note_losses(self._writer)
             self._writer.flush()
         except (OSError, FlexarmError) as err:
             self.get_logger().error(f"flush of {self._writer.path} failed: {err}")
@@ -430,6 +476,25 @@ class RecorderNode(Node):
         res.success, res.message = True, str(path)
         return res
 
+    def detected_losses(self) -> dict[str, dict[str, float | int]]:
+        """Per loss-checked topic of the open bag: received, missing, gaps, duplicates, …"""
+        return {topic: det.as_dict() for topic, det in sorted(self._losses.items())}
+
+    def _note_losses(self, writer: BagWriter) -> None:
+        """Put the detected losses into the bag's metadata; warn about new ones."""
+        losses = self.detected_losses()
+        writer.custom_data[LOSSES_KEY] = json.dumps(losses, sort_keys=True)
+        missing = sum(int(v["missing"]) for v in losses.values())
+        if missing > self._warned_missing:
+            self._warned_missing = missing
+            worst = max(losses.items(), key=lambda kv: kv[1]["missing"])
+            self.get_logger().warn(
+                f"{missing} messages lost before the recorder got them (stamp gaps; most on "
+                f"{worst[0]}: {worst[1]['missing']} in {worst[1]['gaps']} gaps); a publisher's "
+                "history is shorter than the recorder's stall",
+                throttle_duration_sec=5.0,
+            )
+
     def status(self) -> dict[str, Any]:
         """The ``~/status`` document."""
         writer = self._writer
@@ -448,6 +513,7 @@ class RecorderNode(Node):
             "waiting": sorted(t for t in self._wanted if t not in self._subs),
             "skipped": dict(self._skipped),
             "closed_bags": list(self._closed),
+            "detected_losses": self.detected_losses(),
         }
 
     def _publish_status(self) -> None:

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -483,7 +484,10 @@ def test_bag_being_recorded_is_read_without_changes(tmp_path):
     data = read_bag(tmp_path / "bag")
     assert [i.kind for i in data.issues] == ["recording", "truncated"]
     assert data["joint_states"].count == 200
-    assert not (tmp_path / "bag" / "metadata.yaml").exists()
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    assert meta["rosbag2_bagfile_information"]["message_count"] == 200  # interim, as flushed
+    with AnyReader([tmp_path / "bag"], default_typestore=TS) as reader:  # opens while recorded
+        assert sum(1 for _ in reader.messages()) == 200
     with pytest.raises(BagError, match="still being recorded"):
         recover(tmp_path / "bag")
     w.close()
@@ -521,7 +525,13 @@ def test_killed_writer_loses_only_what_followed_the_last_flush(tmp_path, storage
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     flushed, written = map(int, proc.stdout.split())
     assert (flushed, written) == (10000, 10700)
-    assert not (bag / "metadata.yaml").exists()
+    # the killed bag opens as it stands (live summary + interim metadata.yaml), up to the last
+    # flush, before anything repaired it
+    interim = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert interim["custom_data"] == {"flexarm_ros.writer": "recording"}
+    assert interim["message_count"] == 10000
+    with AnyReader([bag], default_typestore=TS) as reader:
+        assert sum(1 for _ in reader.messages()) == 10000
     data = read_bag(bag)
     assert data.issues_of("recovered")
     js = data["joint_states"]
@@ -530,8 +540,81 @@ def test_killed_writer_loses_only_what_followed_the_last_flush(tmp_path, storage
     assert data["/clock"].count == 5000
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["message_count"] == 10000
+    assert info["custom_data"] == {}
     with AnyReader([bag], default_typestore=TS) as reader:
         assert sum(1 for _ in reader.messages()) == 10000
+    if storage == "mcap":
+        # recovered: a plain MCAP file again (no live tail), readable by a linear stream reader
+        with (bag / "bag_0.mcap").open("rb") as fh:
+            assert sum(1 for _ in make_reader(fh).iter_messages()) == 10000
+        with (bag / "bag_0.mcap").open("rb") as fh:
+            from mcap.stream_reader import StreamReader
+
+            kinds = [type(r).__name__ for r in StreamReader(fh).records]
+        assert kinds.count("Footer") == 1 and kinds[-1] == "Footer"
+        assert kinds.count("DataEnd") == 1
+
+
+_CHURN = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from flexarm_ros.io import cdr
+    from flexarm_ros.io.bags import BagWriter
+    w = BagWriter(sys.argv[1], chunk_size=int(sys.argv[2])).open()
+    tid = w.add_topic("joint_states", "sensor_msgs/msg/JointState")
+    n = 2_000_000
+    st = 10**9 + 200000 * np.arange(n)
+    rows = cdr.encode_joint_states(st[:20000], names=["m"], position=np.arange(20000.0))
+    k = 0
+    while True:  # until killed: a flush every 7 messages, so most of the time is spent in one
+        w.write(tid, int(st[k]), rows[k % 20000].tobytes())
+        k += 1
+        if k % 7 == 0:
+            w.flush()
+            if k == 7:
+                print("flushing", flush=True)
+""")
+
+
+@pytest.mark.parametrize("chunk_size", [1 << 20, 4096])
+def test_writer_killed_at_random_times_always_leaves_a_bag_rosbags_opens(tmp_path, chunk_size):
+    """kill -9 at random instants of a writer that spends most of its time flushing: rosbags
+    opens every killed bag directly (no recover), with a gap-free prefix of what was written.
+
+    The small chunk size makes the live tail grow many times (each growth moves the footer).
+    """
+    import random
+
+    rng = random.Random(12345)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    for trial in range(12):
+        bag = tmp_path / f"bag{trial}"
+        proc = subprocess.Popen([sys.executable, "-c", _CHURN, str(bag), str(chunk_size)],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            assert proc.stdout is not None
+            assert proc.stdout.readline().strip() == "flushing", proc.stderr
+            time.sleep(rng.uniform(0.05, 0.6))
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=30)
+        assert proc.returncode == -signal.SIGKILL
+        with AnyReader([bag], default_typestore=TS) as reader:
+            got = [reader.deserialize(raw, c.msgtype).position[0]
+                   for c, _, raw in reader.messages()]
+        assert len(got) >= 7, trial
+        np.testing.assert_array_equal(got, np.arange(len(got), dtype=float) % 20000)
+        # our reader repairs it and finds the same gap-free prefix, plus the complete chunks
+        # written after the last flush (a full chunk goes to disk at once; the flush commits it)
+        data = read_bag(bag)
+        assert [i.kind for i in data.issues] == ["recovered"], data.report()
+        pos = data["joint_states"]["position"][:, 0]
+        assert pos.size >= len(got)
+        np.testing.assert_array_equal(pos, np.arange(pos.size, dtype=float) % 20000)
 
 
 def test_writer_argument_errors(tmp_path):

@@ -25,7 +25,9 @@ from rclpy.qos import (  # noqa: E402
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.interfaces import QosDurability, QosReliability  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
@@ -36,6 +38,7 @@ from flexarm_ros.nodes.recorder import RecorderNode, offered_qos  # noqa: E402
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[2]
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def test_offered_qos_conversion_keeps_policies_and_infinite_durations():
@@ -153,16 +156,21 @@ def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_pa
     assert all(t.log_time[0] > 1.6e18 for t in bag.topics.values())  # wall clock log times
 
 
-def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
-    """kill -9 mid-recording: the bag is recovered with every message up to the last flush."""
-    bag = tmp_path / "crash"
+def _start_recorder(bag: Path, topic: str) -> subprocess.Popen:
+    """The recorder node as a process of its own, recording ``topic`` to ``bag``."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-m", "flexarm_ros.nodes.recorder", "--ros-args",
-         "-p", f"output:={bag}", "-p", "topics:=['joint_states']", "-p", "flush_period:=0.1",
+         "-p", f"output:={bag}", "-p", f"topics:=['{topic}']", "-p", "flush_period:=0.1",
          "-p", "discovery_period:=0.1"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+
+
+def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
+    """kill -9 mid-recording: the bag is recovered with every message up to the last flush."""
+    bag = tmp_path / "crash"
+    proc = _start_recorder(bag, "joint_states")
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
@@ -195,7 +203,12 @@ def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
         executor.shutdown()
         rclpy.try_shutdown(context=context)
     assert proc.returncode == -signal.SIGKILL
-    assert not (bag / "metadata.yaml").exists()
+    # the killed bag opens with rosbags as it stands (live MCAP summary, interim metadata.yaml)
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        direct = [reader.deserialize(raw, c.msgtype).position[0]
+                  for c, _, raw in reader.messages()]
+    np.testing.assert_array_equal(direct, np.arange(len(direct), dtype=float))
+    assert len(direct) >= last
     data = read_bag(bag)
     assert [i.kind for i in data.issues] == ["recovered"], data.report()
     pos = data["joint_states"]["position"][:, 0]
@@ -207,3 +220,104 @@ def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
     print(f"\n[recorder crash] published {published}, last reported flushed {last}, read "
           f"{pos.size}, lost {lost} (= {window_ms:.0f} ms at {rate:g} Hz; flush period 100 ms)")
     assert lost <= rate * 0.6  # one flush period + DDS/executor latency on a loaded machine
+
+
+def test_recorder_counts_messages_lost_before_it_got_them(tmp_path):
+    """Stamp gaps on a per-sample topic are reported in ~/status and in metadata.yaml."""
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    sent = [k for k in range(400) if not 100 <= k < 107 and k != 300]  # 7 + 1 never sent
+    try:
+        pub = rclpy.create_node("test_recorder_loss_publisher", context=context)
+        p_cmd = pub.create_publisher(JointState, "torque_cmd",
+                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        rec = RecorderNode(context=context, parameter_overrides=[
+            Parameter("output", value=str(tmp_path / "bag")),
+            Parameter("topics", value=["torque_cmd"]),
+            Parameter("discovery_period", value=0.1),
+            Parameter("flush_period", value=0.05),
+        ])
+        executor.add_node(pub)
+        executor.add_node(rec)
+        assert _spin_until(executor, lambda: "/torque_cmd" in rec.status()["subscribed"], 15.0)
+        assert _spin_until(executor, lambda: p_cmd.get_subscription_count() > 0, 10.0)
+        for k in sent:
+            p_cmd.publish(_joint(k))
+            executor.spin_once(timeout_sec=0.0)
+        assert _spin_until(executor, lambda: rec.status()["topic_counts"].get(
+            "/torque_cmd", 0) == len(sent), 20.0)
+        losses = rec.status()["detected_losses"]["/torque_cmd"]
+        rec.destroy_node()  # closes the bag
+        pub.destroy_node()
+    finally:
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    assert losses["received"] == len(sent)
+    assert (losses["missing"], losses["gaps"], losses["duplicates"]) == (8, 2, 0)
+    assert losses["period"] == pytest.approx(1e-3)
+    assert losses["first_gap_stamp"] == pytest.approx(1.099)
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    stored = json.loads(meta["rosbag2_bagfile_information"]["custom_data"][
+        "flexarm_ros.detected_losses"])
+    assert stored["/torque_cmd"]["missing"] == 8
+    assert "flexarm_ros.writer" not in meta["rosbag2_bagfile_information"]["custom_data"]
+
+
+def test_recorder_stopped_for_half_a_second_loses_no_command(tmp_path):
+    """The process of the recorder is stopped (SIGSTOP) for 0.5 s while ``torque_cmd`` flows at
+    1 kHz with the graph's command QoS: the publisher's history must hold what the stalled
+    reader has not acknowledged, and the recorder confirms that nothing is missing."""
+    from flexarm_ros.nodes._common import command_qos
+
+    bag = tmp_path / "stall"
+    proc = _start_recorder(bag, "torque_cmd")
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    statuses: list[dict] = []
+    n = 1500
+    try:
+        node = rclpy.create_node("test_recorder_stall", context=context)
+        executor.add_node(node)
+        pub = node.create_publisher(JointState, "torque_cmd", command_qos())
+        node.create_subscription(String, "/recorder/status",
+                                 lambda m: statuses.append(json.loads(m.data)), 100)
+        assert _spin_until(executor, lambda: bool(statuses) and "/torque_cmd" in statuses[-1][
+            "subscribed"], 30.0), "the recorder did not subscribe"
+        assert _spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
+        start = time.monotonic()
+        published, stopped, resumed = 0, False, False
+        while published < n:
+            t = time.monotonic() - start
+            if not stopped and t > 0.4:
+                proc.send_signal(signal.SIGSTOP)
+                stopped = True
+            if stopped and not resumed and t > 0.9:
+                proc.send_signal(signal.SIGCONT)
+                resumed = True
+            while published < min(n, int(t * 1000.0)):
+                pub.publish(_joint(published))
+                published += 1
+            executor.spin_once(timeout_sec=0.0005)
+        assert resumed
+        done = _spin_until(executor, lambda: bool(statuses) and statuses[-1][
+            "flushed_topic_counts"].get("/torque_cmd", 0) >= n, 20.0)
+        last = statuses[-1]
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+        node.destroy_node()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
+            proc.kill()
+            proc.wait(timeout=10)
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    losses = last["detected_losses"]["/torque_cmd"]
+    print(f"\n[recorder stall] recorded {last['topic_counts'].get('/torque_cmd')} of {n}, "
+          f"detected missing {losses['missing']} in {losses['gaps']} gaps")
+    assert done, f"recorded {last['topic_counts']} of {n}; detected losses {losses}"
+    assert losses["missing"] == 0 and losses["received"] == n
+    data = read_bag(bag, ["torque_cmd"])
+    np.testing.assert_array_equal(data["torque_cmd"]["position"][:, 0], np.arange(float(n)))
