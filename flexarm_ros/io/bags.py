@@ -45,13 +45,14 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import functools
-import io
 import json
+import math
 import os
 import re
 import sqlite3
 import struct
 import sys
+import time
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -132,6 +133,7 @@ _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 7, 0x0C, 0x0F
 _REC = struct.Struct("<BQ")
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 _FOOTER_SIZE = 9 + 20 + 8  # footer record + closing magic
 _PAGE = 4096
 _LIVE_GUARD = 64  # zero bytes between the data and the live summary slots
@@ -336,17 +338,6 @@ def _pmap(values: Mapping[str, str]) -> bytes:
     return struct.pack("<I", len(body)) + body
 
 
-class _OffsetBuffer(io.BytesIO):
-    """An in-memory file whose ``tell()`` counts from ``base`` (bytes destined for ``base``)."""
-
-    def __init__(self, base: int) -> None:
-        super().__init__()
-        self.base = base
-
-    def tell(self) -> int:
-        return self.base + super().tell()
-
-
 class _McapFile:
     """One MCAP storage file (``ros2`` profile), written record by record.
 
@@ -400,6 +391,7 @@ class _McapFile:
         self.t_min: dict[int, int] = {}
         self.t_max: dict[int, int] = {}
         self.chunks: list[_ChunkInfo] = []
+        self.chunk_indexes = bytearray()  # their ChunkIndex records, for the summaries
         self.metadata: list[tuple[int, int, str]] = []
         self._append(_MAGIC + _rec(_OP_HEADER, _pstr("ros2") + _pstr("flexarm_ros BagWriter")))
         self._reset_chunk()
@@ -426,10 +418,8 @@ class _McapFile:
 
     def _summary(self, base: int, metadata: Sequence[tuple[int, int, str]]) -> bytes:
         """DataEnd, summary section, footer and magic as they would stand at offset ``base``."""
-        buf = _OffsetBuffer(base)
-        _write_summary(buf, self.schemas, self.channels, self.chunks, self.counts,
-                       self.t_min, self.t_max, metadata)
-        return buf.getvalue()
+        return _summary_bytes(base, self.schemas, self.channels, self.chunks, self.counts,
+                              self.t_min, self.t_max, metadata, self.chunk_indexes)
 
     def _slot_offset(self, slot: int) -> int:
         return self.eof - _FOOTER_SIZE - (2 - slot) * self.slot_size
@@ -546,6 +536,7 @@ class _McapFile:
             self.t_min[cid] = min(self.t_min.get(cid, lo), lo)
             self.t_max[cid] = max(self.t_max.get(cid, hi), hi)
         self.chunks.append(info)
+        self.chunk_indexes += _chunk_index(info)
         self._reset_chunk()
 
     def stats(self) -> list[tuple[int, int, int]]:
@@ -726,8 +717,9 @@ def _bag_info(
 def _write_metadata(directory: Path, info: dict[str, Any]) -> Path:
     path = directory / "metadata.yaml"
     tmp = directory / "metadata.yaml.tmp"
-    text = yaml.safe_dump(
-        {"rosbag2_bagfile_information": info}, default_flow_style=False, sort_keys=False
+    text = yaml.dump(  # the C emitter: metadata.yaml is rewritten at every flush
+        {"rosbag2_bagfile_information": info}, Dumper=_YAML_DUMPER, default_flow_style=False,
+        sort_keys=False,
     )
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
@@ -754,6 +746,9 @@ class BagWriter:
         MCAP chunk size [bytes]; a chunk is also finished by every :meth:`flush`.
     fsync : bool
         Also ``fsync`` at each flush (durability against power loss, not only process death).
+    metadata_period : float
+        Wall time [s] between rewrites of the interim ``metadata.yaml`` by :meth:`flush` (a new
+        topic or file rewrites it at the next flush anyway).
 
     Notes
     -----
@@ -774,6 +769,7 @@ class BagWriter:
         compression: Compression = "none",
         chunk_size: int = 1 << 20,
         fsync: bool = False,
+        metadata_period: float = 1.0,
     ) -> None:
         if storage not in ("mcap", "sqlite3"):
             msg = f"storage must be 'mcap' or 'sqlite3', got {storage!r}."
@@ -789,6 +785,9 @@ class BagWriter:
         self.compression: Compression = compression
         self.chunk_size = chunk_size
         self.fsync = fsync
+        self.metadata_period = float(metadata_period)
+        self._meta_layout: tuple[int, int] = (0, 0)
+        self._meta_time = -math.inf
         self._topics: dict[str, _Topic] = {}
         self._by_id: dict[int, _Topic] = {}
         self._file: _McapFile | _Sqlite3File | None = None
@@ -907,13 +906,20 @@ class BagWriter:
 
         After a flush the bag is readable as it stands if the process dies: an MCAP storage
         file ends in a summary and footer of everything flushed (see :class:`_McapFile`), an
-        sqlite3 file has committed, and ``metadata.yaml`` lists the files and counts so far,
+        sqlite3 file has committed, and ``metadata.yaml`` lists the files and topics so far,
         marked ``custom_data: {flexarm_ros.writer: recording}`` (:data:`WRITER_STATE_KEY`)
-        until :meth:`close` replaces it.
+        until :meth:`close` replaces it. ``metadata.yaml`` is rewritten at the first flush after
+        a topic or a file was added, else at most every ``metadata_period`` (its message counts
+        may lag that much; readers take the messages from the storage files).
         """
         file = self._require()
         file.flush(fsync=self.fsync)
         self._flushed = self._written
+        layout = (len(self._files), len(self._topics))
+        now = time.monotonic()
+        if layout == self._meta_layout and now - self._meta_time < self.metadata_period:
+            return self._flushed
+        self._meta_layout, self._meta_time = layout, now
         current = _FileStats(file.path.name)
         for n, lo, hi in file.stats():
             current.add(lo, hi, n)
@@ -1459,6 +1465,75 @@ def _scan_mcap(path: Path, wanted: Iterable[str] | None = None) -> _McapScan:
     return _Scanner(path, wanted).run()
 
 
+def _records(records: Iterable[Any]) -> bytes:
+    """``mcap.records`` objects serialised back to back."""
+    builder = RecordBuilder()
+    for record in records:
+        record.write(builder)
+    return bytes(builder.end())
+
+
+def _chunk_index(c: _ChunkInfo) -> bytes:
+    """The ChunkIndex record of one chunk."""
+    return _records([ChunkIndex(
+        chunk_length=c.length, chunk_start_offset=c.start, compression=c.compression,
+        compressed_size=c.compressed_size, message_end_time=c.t_end,
+        message_index_length=c.index_length, message_index_offsets=dict(c.index_offsets),
+        message_start_time=c.t_start, uncompressed_size=c.uncompressed_size)])
+
+
+def _summary_bytes(
+    base: int,
+    schemas: Mapping[int, tuple[str, str, bytes]],
+    channels: Mapping[int, tuple[str, int, str, dict[str, str]]],
+    chunks: Sequence[_ChunkInfo],
+    counts: Mapping[int, int],
+    t_min: Mapping[int, int],
+    t_max: Mapping[int, int],
+    metadata: Sequence[tuple[int, int, str]] = (),
+    chunk_indexes: bytes | bytearray | None = None,
+) -> bytes:
+    """DataEnd, the summary section, the footer and the closing magic, to stand at ``base``.
+
+    The summary holds the schemas, channels, statistics, chunk and metadata indexes and the
+    summary offsets. ``chunk_indexes``: the ChunkIndex records of ``chunks``, already
+    serialised (a live writer keeps them, so that a summary costs O(topics), not O(chunks)).
+    """
+    data_end = _records([DataEnd(data_section_crc=0)])
+    summary_start = base + len(data_end)
+    used = {c: n for c, n in counts.items() if n}
+    groups = [
+        (_OP_SCHEMA, _records(Schema(id=sid, data=data, encoding=enc, name=name)
+                              for sid, (name, enc, data) in sorted(schemas.items()))),
+        (_OP_CHANNEL, _records(Channel(id=cid, topic=topic, message_encoding=enc, metadata=meta,
+                                       schema_id=sid)
+                               for cid, (topic, sid, enc, meta) in sorted(channels.items()))),
+        (0x0B, _records([Statistics(
+            attachment_count=0, channel_count=len(channels), channel_message_counts=used,
+            chunk_count=len(chunks), message_count=sum(used.values()),
+            message_end_time=max((t_max[c] for c in used), default=0),
+            message_start_time=min((t_min[c] for c in used), default=0),
+            metadata_count=len(metadata), schema_count=len(schemas))])),
+        (0x08, bytes(chunk_indexes) if chunk_indexes is not None
+         else b"".join(_chunk_index(c) for c in chunks)),
+        (0x0D, _records(MetadataIndex(offset=offset, length=length, name=name)
+                        for offset, length, name in metadata)),
+    ]
+    body = bytearray()
+    offsets: list[SummaryOffset] = []
+    for opcode, group in groups:
+        if group:
+            offsets.append(SummaryOffset(group_opcode=opcode,
+                                         group_start=summary_start + len(body),
+                                         group_length=len(group)))
+            body += group
+    summary_offset_start = summary_start + len(body)
+    body += _records(offsets)
+    footer = _records([Footer(summary_start=summary_start,
+                              summary_offset_start=summary_offset_start, summary_crc=0)])
+    return data_end + bytes(body) + footer + _MAGIC
+
+
 def _write_summary(
     fh: Any,  # noqa: ANN401 - a binary file positioned at the end of the data records
     schemas: Mapping[int, tuple[str, str, bytes]],
@@ -1469,52 +1544,9 @@ def _write_summary(
     t_max: Mapping[int, int],
     metadata: Sequence[tuple[int, int, str]] = (),
 ) -> None:
-    """Write DataEnd, the summary section, the footer and the closing magic.
-
-    The summary holds the schemas, channels, statistics, chunk and metadata indexes and the
-    summary offsets.
-    """
-    builder = RecordBuilder()
-    DataEnd(data_section_crc=0).write(builder)
-    fh.write(builder.end())
-    summary_start = fh.tell()
-    offsets: list[SummaryOffset] = []
-
-    def group(opcode: int, records: Iterable[Any]) -> None:
-        start = builder.count
-        for record in records:
-            record.write(builder)
-        if builder.count > start:
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
-                                         group_length=builder.count - start))
-
-    group(_OP_SCHEMA, [Schema(id=sid, data=data, encoding=enc, name=name)
-                       for sid, (name, enc, data) in sorted(schemas.items())])
-    group(_OP_CHANNEL, [Channel(id=cid, topic=topic, message_encoding=enc, metadata=meta,
-                                schema_id=sid)
-                        for cid, (topic, sid, enc, meta) in sorted(channels.items())])
-    used = {c: n for c, n in counts.items() if n}
-    group(0x0B, [Statistics(
-        attachment_count=0, channel_count=len(channels), channel_message_counts=used,
-        chunk_count=len(chunks), message_count=sum(used.values()),
-        message_end_time=max((t_max[c] for c in used), default=0),
-        message_start_time=min((t_min[c] for c in used), default=0),
-        metadata_count=len(metadata), schema_count=len(schemas))])
-    group(0x08, [ChunkIndex(
-        chunk_length=c.length, chunk_start_offset=c.start, compression=c.compression,
-        compressed_size=c.compressed_size, message_end_time=c.t_end,
-        message_index_length=c.index_length, message_index_offsets=dict(c.index_offsets),
-        message_start_time=c.t_start, uncompressed_size=c.uncompressed_size) for c in chunks])
-    group(0x0D, [MetadataIndex(offset=offset, length=length, name=name)
-                 for offset, length, name in metadata])
-    summary_offset_start = summary_start + builder.count
-    for offset in offsets:
-        offset.write(builder)
-    fh.write(builder.end())
-    Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-           summary_crc=0).write(builder)
-    fh.write(builder.end())
-    fh.write(_MAGIC)
+    """Write :func:`_summary_bytes` at the position of ``fh``."""
+    fh.write(_summary_bytes(fh.tell(), schemas, channels, chunks, counts, t_min, t_max,
+                            metadata))
 
 
 def _finalise_mcap(scan: _McapScan) -> None:

@@ -485,7 +485,7 @@ def test_bag_being_recorded_is_read_without_changes(tmp_path):
     assert [i.kind for i in data.issues] == ["recording", "truncated"]
     assert data["joint_states"].count == 200
     meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
-    assert meta["rosbag2_bagfile_information"]["message_count"] == 200  # interim, as flushed
+    assert meta["rosbag2_bagfile_information"]["message_count"] == 200  # the first flush writes
     with AnyReader([tmp_path / "bag"], default_typestore=TS) as reader:  # opens while recorded
         assert sum(1 for _ in reader.messages()) == 200
     with pytest.raises(BagError, match="still being recorded"):
@@ -529,7 +529,9 @@ def test_killed_writer_loses_only_what_followed_the_last_flush(tmp_path, storage
     # flush, before anything repaired it
     interim = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert interim["custom_data"] == {"flexarm_ros.writer": "recording"}
-    assert interim["message_count"] == 10000
+    assert {t["topic_metadata"]["name"] for t in interim["topics_with_message_count"]} == {
+        "/joint_states", "/clock"}
+    assert interim["message_count"] <= 10000  # rewritten at most once a second: may lag
     with AnyReader([bag], default_typestore=TS) as reader:
         assert sum(1 for _ in reader.messages()) == 10000
     data = read_bag(bag)
