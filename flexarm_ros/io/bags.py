@@ -345,7 +345,7 @@ class _McapFile:
     message here, against about 25 µs through ``mcap.writer.Writer.add_message``, which matters
     for a recorder at 15 000 messages/s on two cores). Schemas and channels are written as
     records of the data section, outside chunks; each chunk is followed by its message
-    indexes; :func:`_write_summary` writes the summary section with ``mcap.records``.
+    indexes; :func:`_summary_bytes` builds the summary section with ``mcap.records``.
 
     Live summary (crash safety)
     ---------------------------
@@ -1534,28 +1534,13 @@ def _summary_bytes(
     return data_end + bytes(body) + footer + _MAGIC
 
 
-def _write_summary(
-    fh: Any,  # noqa: ANN401 - a binary file positioned at the end of the data records
-    schemas: Mapping[int, tuple[str, str, bytes]],
-    channels: Mapping[int, tuple[str, int, str, dict[str, str]]],
-    chunks: Sequence[_ChunkInfo],
-    counts: Mapping[int, int],
-    t_min: Mapping[int, int],
-    t_max: Mapping[int, int],
-    metadata: Sequence[tuple[int, int, str]] = (),
-) -> None:
-    """Write :func:`_summary_bytes` at the position of ``fh``."""
-    fh.write(_summary_bytes(fh.tell(), schemas, channels, chunks, counts, t_min, t_max,
-                            metadata))
-
-
 def _finalise_mcap(scan: _McapScan) -> None:
     """Cut an unfinished MCAP file at its last complete record and append summary + footer."""
     with scan.path.open("r+b") as fh:
         fh.truncate(scan.valid_end)
         fh.seek(scan.valid_end)
-        _write_summary(fh, scan.schemas, scan.channels, scan.chunks, scan.counts, scan.t_min,
-                       scan.t_max, scan.metadata_records)
+        fh.write(_summary_bytes(scan.valid_end, scan.schemas, scan.channels, scan.chunks,
+                                scan.counts, scan.t_min, scan.t_max, scan.metadata_records))
         fh.flush()
         os.fsync(fh.fileno())
 
