@@ -29,7 +29,8 @@
     ``topic``, ``experiment``, ``source``), ``files``, ``config``.
 
     Exit code 0 when at least one experiment was analysed (problems are reported, not fatal);
-    1 with ``ERROR: ...`` when nothing could be (the report is still written).
+    when nothing could be (the report is still written), one ``ERROR: ...`` sentence and 2 (1
+    when the bag cannot be read at all).
 
 ``flexarm calibrate --frf FILE [--frf FILE ...] [--plant ROM.npz | --family] --out DIR
 [--modes N] [--scale stiffness|mass] [--config-dir DIR] [--domain z|s]``
@@ -370,20 +371,26 @@ def analyze_bag(
         reasons = [i["message"] for i in rep.issues
                    if i["kind"] in ("missing_topic", "no_design", "run_not_analysed",
                                     "no_experiment", "unreadable", "no_signals")]
+        because = "; ".join(r.rstrip(".") for r in reasons)
         return finish("nothing could be analysed: no identification run or closed-loop test "
-                      "was found" + (f" ({' '.join(reasons)})" if reasons else "") + ".")
+                      "was found" + (f" ({because})" if because else "") + ".")
     return finish()
 
 
 def run_analyze(args: argparse.Namespace) -> int:
-    """Run ``flexarm analyze``; returns 0 when something was analysed, else 1."""
+    """Run ``flexarm analyze``; returns 0 when something was analysed.
+
+    Otherwise one ``ERROR: ...`` sentence on stderr and 1 when the bag cannot be read (a
+    missing path or unreadable files), 2 when it was read but holds nothing to analyse.
+    """
     summary = analyze_bag(args.bag, args.out, config_dir=args.config_dir,
                           fit_orders=args.fit_order, ms_bound=args.ms, tuning=not args.no_tuning)
     n = len(summary["issues"])
     if not summary["analysed"]:
-        print(f"ERROR: {summary.get('error', 'nothing could be analysed.')} "
-              f"See {Path(args.out) / 'report.html'}.", file=sys.stderr)
-        return 1
+        error = str(summary.get("error", "nothing could be analysed")).rstrip(".")
+        print(f"ERROR: {error}; see {Path(args.out) / 'report.html'}.", file=sys.stderr)
+        unreadable = any(i["kind"] == "unreadable" for i in summary["issues"])
+        return 1 if unreadable else 2
     print(f"[analyze] {len(summary['experiments'])} experiment(s) analysed, {n} problem(s) "
           f"reported; open {Path(args.out) / 'report.html'}")
     return 0

@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "COLORS",
+    "frf_panel_phases",
     "plot_calibration",
     "plot_closed_loop",
     "plot_frf",
@@ -109,8 +110,56 @@ def _save(fig: Any, path: Path) -> Path:  # noqa: ANN401 - matplotlib Figure
     return path
 
 
-def _interp_phase(omega_lines: np.ndarray, phase_lines: np.ndarray, omega: float) -> float:
-    return float(np.interp(np.log(omega), np.log(omega_lines), phase_lines))
+def frf_panel_phases(
+    omega: np.ndarray, measured: np.ndarray, curve_omega: np.ndarray,
+    curves: dict[str, np.ndarray],
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Phases [deg] of the curves of one phase panel of :func:`plot_frf`, from one anchor.
+
+    Unwrapping each curve on its own grid does not give comparable curves: across a lightly
+    damped zero or pole pair the phase turns by almost 180 deg between two measured lines, and
+    ``np.unwrap`` of the coarse, noisy measured lines picks +180 or -180 by chance, while a
+    model on a dense grid turns the right way, so the curves end up whole turns apart. Here the
+    anchor is the first model of ``curves`` (the ROM or the fit), unwrapped on the dense grid
+    and shifted by whole turns to start at the measured principal value; the measured phase at
+    every line and every other model at every grid point take the branch (whole turns) nearest
+    to the anchor there (log-frequency interpolation of the anchor at the lines). So at every
+    frequency a curve differs from the anchor by less than 180 deg, by the phase of their
+    ratio; each plotted value is the phase of its complex value plus whole turns. Without a
+    model the measured phase is unwrapped along the lines.
+
+    Parameters
+    ----------
+    omega : ndarray, shape (L,)
+        Measured lines [rad/s], ascending.
+    measured : ndarray, shape (L,)
+        Measured FRF at ``omega`` (complex).
+    curve_omega : ndarray, shape (G,)
+        Dense grid of the model curves [rad/s], ascending.
+    curves : dict of str to ndarray, shape (G,)
+        Model responses on ``curve_omega`` (complex), e.g. ``'rom'``, ``'fit'``; the first one
+        is the anchor.
+
+    Returns
+    -------
+    measured_deg : ndarray, shape (L,)
+    curves_deg : dict of str to ndarray, shape (G,)
+    """
+    principal = np.degrees(np.angle(measured))
+    if not curves or principal.size == 0:
+        return _phase(measured), {}
+
+    def nearest(values: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+        raw = np.degrees(np.angle(values))
+        return raw - 360.0 * np.round((raw - anchor) / 360.0)
+
+    first = next(iter(curves.values()))
+    unwrapped = np.degrees(np.unwrap(np.angle(first)))
+    logw = np.log(curve_omega)
+    start = float(np.interp(np.log(omega[0]), logw, unwrapped))
+    anchor = unwrapped - 360.0 * np.round((start - principal[0]) / 360.0)
+    out = {name: nearest(values, anchor) for name, values in curves.items()}
+    return nearest(measured, np.interp(np.log(omega), logw, anchor)), out
 
 
 # ============================================================================ FRF (Fig. 13/14)
@@ -167,14 +216,13 @@ def plot_frf(result: IdentificationResult, path: str | Path) -> Path:
             ax.set_ylabel(f"magnitude [{unit}]")
             ax.set_xscale("log")
             _hz_axis(ax)
-            ph = _phase(est.frf[o, ok])
-            if "rom" in curves and ph.size:
-                ref = _interp_phase(w[ok], ph, float(gw[np.argmin(np.abs(gw - w[ok][0]))]))
-                axp.plot(gw, _phase(curves["rom"][o], ref), color=COLORS["rom"], lw=1.2)
-            if "fit" in curves and ph.size:
-                ref = _interp_phase(w[ok], ph, float(gw[np.argmin(np.abs(gw - w[ok][0]))]))
-                axp.plot(gw, _phase(curves["fit"][o], ref), color=COLORS["fit"], lw=1.2,
-                         ls="--")
+            ph, model_ph = (frf_panel_phases(w[ok], est.frf[o, ok], gw, {
+                name: curves[name][o] for name in ("rom", "fit") if name in curves})
+                if np.any(ok) else (np.zeros(0), {}))
+            if "rom" in model_ph:
+                axp.plot(gw, model_ph["rom"], color=COLORS["rom"], lw=1.2)
+            if "fit" in model_ph:
+                axp.plot(gw, model_ph["fit"], color=COLORS["fit"], lw=1.2, ls="--")
             axp.plot(w[ok], ph, color=COLORS["measured"], lw=0.9, marker="o", ms=2.0)
             axp.set_xscale("log")
             axp.set_xlabel("angular frequency ω [rad/s]")

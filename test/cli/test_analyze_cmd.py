@@ -193,13 +193,32 @@ def test_a_bag_with_nothing_to_analyse_exits_with_an_error(session, tmp_path):
     bag = write_flexarm_bag(tmp_path / "bag", session, topics={"accel", "plant_sim/status"})
     out = tmp_path / "out"
     code, stdout, stderr = run(["analyze", str(bag), "--out", str(out)])
-    assert code == 1
+    assert code == 2
     assert stderr.startswith("ERROR: nothing could be analysed")
+    assert stderr.count("\n") == 1 and stderr.rstrip().endswith("report.html.")
     summary = json.loads((out / "analysis.json").read_text())
     assert summary["analysed"] is False and summary["experiments"] == []
     assert "sample rate is unknown" in summary["error"]
     assert "nothing could be analysed" in (out / "report.html").read_text()
     assert "PROBLEM (no_signals)" in stdout
+
+
+def test_a_bag_without_design_and_state_finds_nothing_and_exits_2(session, tmp_path):
+    # What a recorder of a launched graph with ~/state off holds: the loop topics only.
+    bag = write_flexarm_bag(tmp_path / "bag", session, design=False,
+                            topics={"joint_states", "accel", "excitation/signal",
+                                    "plant_sim/status"})
+    out = tmp_path / "out"
+    code, stdout, stderr = run(["analyze", str(bag), "--out", str(out), "--no-tuning"])
+    assert code == 2, stdout
+    assert stderr.count("\n") == 1 and stderr.startswith("ERROR: nothing could be analysed: "
+                                                         "no identification run or closed-loop")
+    # one sentence: the reasons are clauses of it, it ends with the report's path
+    assert stderr.rstrip().endswith(f"see {out / 'report.html'}.")
+    assert ". " not in stderr.replace(f"{out / 'report.html'}.", "")
+    assert "excitation/design" in stderr and "velocity_controller/state" in stderr
+    summary = json.loads((out / "analysis.json").read_text())
+    assert summary["analysed"] is False and summary["experiments"] == []
 
 
 def test_an_unreadable_path_exits_with_an_error(tmp_path):
