@@ -1696,25 +1696,46 @@ def _recover(directory: Path, *, finalise: bool) -> tuple[Path, list[str]]:
     return _write_metadata(directory, info), notes
 
 
-def _decode_unknown(msgtype: str, msgdef: str, payload: list[bytes]) -> tuple[dict, str | None]:
-    """Deserialise messages of a type without fast decoder with rosbags."""
+def _deserialize(store: Any, data: bytes, msgtype: str) -> Any:  # noqa: ANN401 - rosbags
+    """One CDR message with rosbags, accepting bytes after its last field.
+
+    rosbags' ``deserialize_cdr`` refuses more than 3 bytes after the message ("size
+    mismatch"); ``rclpy.serialization`` (Fast CDR) leaves 8 padding bytes after e.g. an
+    ``rcl_interfaces/msg/ParameterEvent``, which are not part of it.
+    """
+    if len(data) < 4 or data[:2] not in (b"\x00\x00", b"\x00\x01"):
+        return store.deserialize_cdr(data, msgtype)  # raises its own error
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    message, _ = func(memoryview(data)[4:], 0, msgdef.cls, store)
+    return message
+
+
+def _decode_unknown(msgtype: str, msgdef: str, payload: list[bytes]
+                    ) -> tuple[dict, str | None, dict[int, str]]:
+    """Deserialise messages of a type without fast decoder with rosbags.
+
+    Returns the fields (``messages`` or ``raw``), why the type is unknown (None when it is
+    known), and the index -> reason of each message that does not deserialise.
+    """
     store = _jazzy()
     if msgtype not in store.fielddefs:
         if not msgdef:
-            return {"raw": payload}, "no message definition is embedded or known"
+            return {"raw": payload}, "no message definition is embedded or known", {}
         store = get_typestore(Stores.ROS2_JAZZY)
         try:
             store.register(get_types_from_msg(msgdef, msgtype))
         except Exception as err:  # noqa: BLE001 - rosbags parser errors of foreign definitions
-            return {"raw": payload}, f"its embedded definition does not parse ({err})"
-    messages, failed = [], 0
-    for data in payload:
+            return {"raw": payload}, f"its embedded definition does not parse ({err})", {}
+    messages: list[Any] = []
+    invalid: dict[int, str] = {}
+    for i, data in enumerate(payload):
         try:
-            messages.append(store.deserialize_cdr(data, msgtype))
-        except Exception:  # noqa: BLE001 - rosbags SerdeError and struct errors
+            messages.append(_deserialize(store, data, msgtype))
+        except Exception as err:  # noqa: BLE001 - rosbags SerdeError and struct errors
             messages.append(None)
-            failed += 1
-    return {"messages": messages}, (f"{failed} messages do not deserialise" if failed else None)
+            invalid[i] = f"not a {msgtype} in CDR ({type(err).__name__}: {err})"
+    return {"messages": messages}, None, invalid
 
 
 def _assemble_topic(
@@ -1769,7 +1790,7 @@ def _assemble_topic(
                 payload[int(where[start + j])] = data.tobytes() if isinstance(
                     data, np.ndarray) else bytes(data)
             start += len(block)
-        fields, problem = _decode_unknown(msgtype, msgdef, payload)
+        fields, problem, invalid = _decode_unknown(msgtype, msgdef, payload)
         if problem:
             issues.append(BagIssue("unknown_type", name, (
                 f"Topic {name!r} has type {msgtype!r} and {problem}; its {n} messages are "

@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parents[2]
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS = "sensor_msgs/msg/JointState"
 IMU = "sensor_msgs/msg/Imu"
+PE = "rcl_interfaces/msg/ParameterEvent"
 DT_NS = 200_000  # 5 kHz
 
 
@@ -570,3 +571,50 @@ def test_compressed_chunks_read(tmp_path):
         np.testing.assert_array_equal(bag["js"]["position"][:, 0], np.arange(2000.0))
         assert bag.issues == ()
     shutil.rmtree(tmp_path / "zstd")
+
+
+def test_parameter_events_serialized_by_rclpy_are_decoded(tmp_path):
+    # rclpy.serialization (Fast CDR) leaves padding after the last field, which rosbags'
+    # deserialize_cdr refuses as a "size mismatch": the messages are still well-formed.
+    rclpy_serialization = pytest.importorskip("rclpy.serialization")
+    from builtin_interfaces.msg import Time
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+
+    def event(k: int) -> bytes:
+        msg = ParameterEvent(stamp=Time(sec=1_766_340_000 + k, nanosec=5),
+                             node="/velocity_controller", changed_parameters=[Parameter(
+                                 name="notch.frequency",
+                                 value=ParameterValue(type=3, double_value=2500.0 + k))])
+        return rclpy_serialization.serialize_message(msg)
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    raw = [event(k) for k in range(3)]
+    good = bytes(store.serialize_cdr(_rosbags_event(store, 0), PE))
+    assert len(raw[0]) > len(good)  # the trailing bytes this test is about
+    with BagWriter(tmp_path / "bag") as w:
+        tid = w.add_topic("/parameter_events", PE)
+        for k, data in enumerate(raw):
+            w.write(tid, 10 + k, data)
+        w.write(tid, 20, raw[0][:40])  # truncated: really undecodable
+    bag = read_bag(tmp_path / "bag")
+    assert [i.kind for i in bag.issues] == ["undecodable"]
+    assert "rcl_interfaces/msg/ParameterEvent" in bag.issues[0].message
+    assert bag.issues[0].message.startswith("1 of 4 messages on '/parameter_events' cannot")
+    msgs = bag["parameter_events"]["messages"]
+    assert len(msgs) == 3
+    assert [m.changed_parameters[0].value.double_value for m in msgs] == [2500.0, 2501.0, 2502.0]
+    assert [m.stamp.sec for m in msgs] == [1_766_340_000, 1_766_340_001, 1_766_340_002]
+    assert {m.node for m in msgs} == {"/velocity_controller"}
+
+
+def _rosbags_event(store, k: int):  # noqa: ANN202 - rosbags message
+    t = store.types
+    return t["rcl_interfaces/msg/ParameterEvent"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=1_766_340_000 + k, nanosec=5),
+        node="/velocity_controller", new_parameters=[], deleted_parameters=[],
+        changed_parameters=[t["rcl_interfaces/msg/Parameter"](
+            name="notch.frequency", value=t["rcl_interfaces/msg/ParameterValue"](
+                type=3, bool_value=False, integer_value=0, double_value=2500.0 + k,
+                string_value="", byte_array_value=np.zeros(0, np.uint8),
+                bool_array_value=np.zeros(0, bool), integer_array_value=np.zeros(0, np.int64),
+                double_array_value=np.zeros(0), string_array_value=[]))])
