@@ -1818,6 +1818,51 @@ def _take(value: Any, keep: NDArray[np.bool_]) -> Any:  # noqa: ANN401
     return value
 
 
+def _same_message(fields: Mapping[str, Any], n: int, i: int, j: int) -> bool:
+    """Whether messages i and j of a topic have equal decoded fields (NaN equals NaN)."""
+    for value in fields.values():
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n:
+            a, b = value[i], value[j]
+            if value.dtype.kind in "fc":
+                if not np.array_equal(a, b, equal_nan=True):
+                    return False
+            elif not np.array_equal(a, b):
+                return False
+        elif isinstance(value, list) and len(value) == n and value[i] != value[j]:
+            return False
+    return True
+
+
+def _drop_resends(topic: TopicData) -> TopicData:
+    """The topic without messages that repeat an earlier message of it exactly.
+
+    A lock-step plant re-sends an unanswered sample, and the excitation the values it sent for
+    it, with the same stamp and the same content: a reader has that message already, so it is
+    not a duplicate sample, and it is read once. Same stamp with other content stays (and is
+    reported as ``duplicate_stamps``).
+    """
+    if topic.stamp is None or topic.count < 2:
+        return topic
+    n = topic.count
+    order = np.argsort(topic.stamp, kind="stable")  # equal stamps keep their log-time order
+    repeat = np.flatnonzero(np.diff(topic.stamp[order]) == 0) + 1
+    if repeat.size == 0:
+        return topic
+    keep = np.ones(n, dtype=bool)
+    first_of = {}
+    for r in repeat.tolist():
+        start = first_of.setdefault(int(topic.stamp[order[r]]), r - 1)
+        j = int(order[r])
+        if any(_same_message(topic.fields, n, int(order[q]), j) for q in range(start, r)
+               if keep[order[q]]):
+            keep[j] = False
+    if keep.all():
+        return topic
+    return TopicData(topic.name, topic.msgtype, topic.log_time[keep], topic.publish_time[keep],
+                     topic.stamp[keep], {k: _take(v, keep) for k, v in topic.fields.items()},
+                     topic.offered_qos_profiles)
+
+
 def _check_stamps(topic: TopicData, issues: list[BagIssue]) -> None:
     """Stamps out of order, repeated, and gaps above 1.5 times the median step."""
     if topic.stamp is None or topic.count < 3:
@@ -1876,7 +1921,10 @@ def read_bag(
         first, which finishes the MCAP files and writes ``metadata.yaml``. With False, or when
         the bag is still being recorded, the files are read as they are without being changed.
     check : bool
-        Check the header stamps (order, duplicates, gaps) of stamped topics.
+        Check the header stamps (order, duplicates, gaps) of stamped topics. A message that
+        repeats an earlier message of its topic exactly (same stamp, same content: the
+        lock-step re-send of an unanswered sample and of the excitation values sent for it)
+        is read once in any case, and is not a duplicate.
 
     Returns
     -------
@@ -2001,6 +2049,7 @@ def read_bag(
                 f"metadata.yaml lists {listed_count} messages on {tname!r} but the storage "
                 f"holds {have} ({listed_count - have:+d} missing); read the {have} present."
             )))
+    result = {name: _drop_resends(topic) for name, topic in result.items()}
     if check:
         for topic in result.values():
             _check_stamps(topic, issues)

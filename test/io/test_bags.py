@@ -618,3 +618,30 @@ def _rosbags_event(store, k: int):  # noqa: ANN202 - rosbags message
                 string_value="", byte_array_value=np.zeros(0, np.uint8),
                 bool_array_value=np.zeros(0, bool), integer_array_value=np.zeros(0, np.int64),
                 double_array_value=np.zeros(0), string_array_value=[]))])
+
+
+def test_exact_resends_are_read_once_and_real_duplicates_still_reported(tmp_path):
+    # What a clean lock-step start-up records: plant_sim re-sends the unanswered sample 0
+    # (twice here), the excitation re-publishes the values 0..20 it sent for it; and, later,
+    # one real duplicate: sample 50 twice with different content.
+    st = _stamps(100)
+    joint_k = np.r_[0, 0, 0, 1:51, 50, 51:100]
+    joint_pos = np.r_[0.0, 0.0, 0.0, np.arange(1.0, 51.0), 7.5, np.arange(51.0, 100.0)]
+    signal_k = np.r_[0:21, 0:21, 21:100]
+    with BagWriter(tmp_path / "bag") as w:
+        w.write_joint_states("joint_states", st[joint_k], names=["m"], position=joint_pos,
+                             log_time=_stamps(joint_k.size, t0=5 * 10**9))
+        w.write_joint_states("excitation/signal", st[signal_k], names=["excitation"],
+                             position=signal_k.astype(float), effort=np.sin(signal_k),
+                             log_time=_stamps(signal_k.size, t0=5 * 10**9))
+    bag = read_bag(tmp_path / "bag")
+    assert [(i.kind, i.topic) for i in bag.issues] == [("duplicate_stamps", "/joint_states")]
+    assert bag.issues[0].message.startswith("1 of 101 messages on '/joint_states'")
+    np.testing.assert_array_equal(bag["joint_states"].stamp, st[np.r_[0:51, 50, 51:100]])
+    np.testing.assert_array_equal(bag["joint_states"]["position"][:, 0],
+                                  np.r_[np.arange(51.0), 7.5, np.arange(51.0, 100.0)])
+    sig = bag["excitation/signal"]
+    np.testing.assert_array_equal(sig.stamp, st)
+    np.testing.assert_array_equal(sig["position"][:, 0], np.arange(100.0))
+    np.testing.assert_array_equal(sig.log_time, _stamps(signal_k.size, t0=5 * 10**9)[
+        np.r_[0:21, 42:121]])  # the first receipt of each message is kept
