@@ -14,5 +14,6 @@ frf_estimator:
     load_position_node: ""       # e.g. /plant_sim: its load_position parameter is read per measurement
     reliable_inputs: true        # reliable subscriptions (plant_sim lock-step publishes reliable);
                                  # false for best-effort publishers (plant_sim real_time default)
-    queue_depth: 1000            # history depth of the input subscriptions
+    queue_depth: 100000          # history depth of the input subscriptions: the backlog (in
+                                 # samples) the node may fall behind the loop without a loss
     max_reorder: 200             # [samples] a sample is dropped once one this much later is complete

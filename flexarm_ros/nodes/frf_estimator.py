@@ -272,7 +272,13 @@ class FrfEstimatorNode(Node):
         declare(self, "reliable_inputs", True,
                 "Subscribe the sensor and excitation topics reliable (lock-step) or best effort.",
                 read_only=True)
-        declare(self, "queue_depth", 1000, "History depth of the input subscriptions.",
+        # Not 1000: the estimator is no part of the lock-step loop (plant_sim waits for the
+        # controller only), so while its callbacks are delayed (a busy machine, other readers)
+        # the loop runs on and the samples queue up in these histories; a keep-last history
+        # overwrites the oldest then, which DDS reports to no one: a gap in the record.
+        declare(self, "queue_depth", 100_000,
+                "History depth of the input subscriptions [messages]: the largest backlog of "
+                "samples the node can fall behind the loop without losing one.",
                 read_only=True, low=1, high=1_000_000)
         declare(self, "max_reorder", 200,
                 "A sample is dropped when one this many samples later is complete (read at "
