@@ -217,7 +217,8 @@ class ParameterTrace:
     node : str
         Node name (as in the events, e.g. ``/velocity_controller``).
     time : ndarray, shape (n,)
-        Event stamps [s], ascending.
+        Sample time [s] from which each event applies, ascending: the stamp of the loop sample
+        the bag received last before the event (the events' own stamps are wall-clock times).
     changes : tuple of dict
         Per event, the parameters set (new or changed): flat name -> value.
     topic : str
@@ -244,13 +245,39 @@ _PARAMETER_FIELDS = {1: "bool_value", 2: "integer_value", 3: "double_value",
                      9: "string_array_value"}
 
 
-def _parameter_trace(bag: BagData, node_suffix: str = "velocity_controller"
-                     ) -> ParameterTrace | None:
-    """Changes of the controller's parameters from ``rcl_interfaces/msg/ParameterEvent`` topics."""
+def _sample_times(log_ns: NDArray[np.int64], samples: TopicData | None,
+                  stamps_ns: NDArray[np.int64]) -> FloatArray:
+    """Sample time [s] of messages received at ``log_ns``: that of the newest loop sample before.
+
+    A parameter event is stamped by its node's clock (wall clock, ~1.8e9 s, without
+    ``use_sim_time``), the samples with the loop's (simulated) time, so the two cannot be
+    compared. The bag's receive times are one clock for every topic: an event applies from
+    the sample time of the ``samples`` message received last before it (later samples were
+    computed after it). Before the first sample the time is extrapolated 1:1. Without a
+    stamped loop topic the events' own ``stamps_ns`` are used.
+    """
+    if samples is None or samples.stamp is None or samples.count == 0:
+        return stamps_ns / _NS
+    sample_ns = np.maximum.accumulate(samples.stamp)  # robust against a stamp out of order
+    i = np.searchsorted(samples.log_time, log_ns, side="right") - 1
+    before = (sample_ns[0] - (samples.log_time[0] - log_ns)) / _NS
+    return np.where(i >= 0, sample_ns[np.maximum(i, 0)] / _NS, before)
+
+
+def _parameter_trace(bag: BagData, samples: TopicData | None = None,
+                     node_suffix: str = "velocity_controller") -> ParameterTrace | None:
+    """Changes of the controller's parameters from ``rcl_interfaces/msg/ParameterEvent`` topics.
+
+    Their times are sample times (:func:`_sample_times`, from the receive times against
+    those of ``samples``, the loop's ``joint_states`` or controller state).
+    """
     for name, topic in sorted(bag.topics.items()):
         if topic.msgtype != "rcl_interfaces/msg/ParameterEvent":
             continue
-        times, changes, node = [], [], ""
+        stamps: list[int] = []
+        logs: list[int] = []
+        changes: list[dict[str, Any]] = []
+        node = ""
         for i, msg in enumerate(topic.fields.get("messages", [])):
             if msg is None or not str(msg.node).rstrip("/").endswith(node_suffix):
                 continue
@@ -261,14 +288,16 @@ def _parameter_trace(bag: BagData, node_suffix: str = "velocity_controller"
                     value = getattr(param.value, field_name)
                     change[str(param.name)] = value.tolist() if hasattr(value, "tolist") else value
             if change:
-                stamp = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
-                times.append(stamp if stamp > 0 else topic.log_time[i] / _NS)
+                stamp = int(msg.stamp.sec) * _NS + int(msg.stamp.nanosec)
+                stamps.append(stamp if stamp > 0 else int(topic.log_time[i]))
+                logs.append(int(topic.log_time[i]))
                 changes.append(change)
                 node = str(msg.node)
-        if times:
+        if changes:
+            times = _sample_times(np.asarray(logs, dtype=np.int64), samples,
+                                  np.asarray(stamps, dtype=np.int64))
             order = np.argsort(times, kind="stable")
-            return ParameterTrace(node, np.asarray(times)[order],
-                                  tuple(changes[j] for j in order), name)
+            return ParameterTrace(node, times[order], tuple(changes[j] for j in order), name)
     return None
 
 
@@ -660,7 +689,7 @@ def extract_signals(bag: BagData, *, sample_rate: float | None = None) -> BagSig
             issues.append(AnalysisIssue(
                 "missing_topic", f"Topic {suffix!r} ({msgtype}) is not in the bag: no data on "
                 f"{what}.", "/" + suffix))
-    params = _parameter_trace(bag)
+    params = _parameter_trace(bag, found["joint_states"] or found["state"])
     if params is not None:
         topics["parameter_events"] = params.topic
     return BagSignals(fs, joint, accel, excitation, state, tuple(designs), trace, params,

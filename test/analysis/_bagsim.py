@@ -209,14 +209,15 @@ def write_flexarm_bag(path: Path, s: Session, *, topics: set[str] | None = None,
                       drop: dict[str, np.ndarray] | None = None,
                       swap: dict[str, np.ndarray] | None = None, design: bool = True,
                       chunk_size: int = 1 << 20,
-                      extra: tuple[tuple[str, str, int, bytes], ...] = ()) -> Path:
+                      extra: tuple[tuple[str, str, int, bytes], ...] = (),
+                      log_offset: int = 0) -> Path:
     """Write the session with :class:`~flexarm_ros.io.BagWriter`, messages interleaved in time.
 
     ``topics`` limits the topics written (names without the leading slash); ``drop`` removes
     the samples at the given indices from a topic; ``swap`` exchanges the payloads of samples
     ``k`` and ``k + 1`` of a topic (header stamps out of order, log times in order);
     ``design=False`` leaves the design out; ``extra`` adds messages ``(topic, type, log time,
-    CDR bytes)``.
+    CDR bytes)``; ``log_offset`` [ns] is added to every log time (a recorder's wall clock).
     """
     drop = drop or {}
     swap = swap or {}
@@ -274,7 +275,7 @@ def write_flexarm_bag(path: Path, s: Session, *, topics: set[str] | None = None,
     with BagWriter(path, chunk_size=chunk_size) as w:
         ids = {name: w.add_topic("/" + name, types[name]) for name in {e[1] for e in events}}
         for t, name, data in events:
-            w.write(ids[name], int(t), data)
+            w.write(ids[name], int(t) + log_offset, data)
     return path
 
 

@@ -195,6 +195,36 @@ def test_controller_parameters_recorded_in_the_bag_are_used(models, tmp_path):
     assert worse.indices.peak_to_peak > 3 * result.indices.peak_to_peak
 
 
+def test_live_parameter_changes_apply_from_the_sample_received_before_them(models, tmp_path):
+    # As recorded from a running graph: the bag's receive times and the events' stamps are
+    # wall-clock times (~1.8e9 s), the samples' stamps simulated time. The filters change
+    # live at sample 1000 (before the step tests), the low-pass once more during the first.
+    retuned = dataclasses.replace(models.design(), notch_frequency=2300.0,
+                                  lowpass_frequency=4000.0)
+    s = simulate_session(excite=False, design=retuned)
+    wall = 1_766_340_000 * 10**9
+    k_live, k_late = 1000, s.ref_step + 100
+    events = tuple(
+        ("parameter_events", "rcl_interfaces/msg/ParameterEvent",
+         int(s.stamps[k]) + 3500,  # received after joint_states k (log time = stamp + 3 us)
+         parameter_event("/velocity_controller", wall + 7 * 10**9 + int(s.stamps[k]), values))
+        for k, values in ((k_live, {"notch.frequency": 2300.0, "lowpass.frequency": 4000.0}),
+                          (k_late, {"lowpass.frequency": 4500.0})))
+    path = write_flexarm_bag(tmp_path / "live", s, extra=events, log_offset=wall)
+    exps = split_experiments(read_bag(path))
+    trace = exps.signals.controller_parameters
+    np.testing.assert_array_equal(trace.time, [k_live / 5000.0, k_late / 5000.0])
+    step, disturbance = exps.closed_loop
+    assert dict(step.controller_parameters) == {"notch.frequency": 2300.0,
+                                                "lowpass.frequency": 4000.0}
+    assert [i.kind for i in step.issues if i.kind == "parameters_changed"] == [
+        "parameters_changed"]
+    assert disturbance.controller_parameters["lowpass.frequency"] == 4500.0
+    result = analyze_closed_loop(step, models, sample_rate=5000.0)
+    assert (result.design.notch_frequency, result.design.lowpass_frequency) == (2300.0, 4000.0)
+    assert result.indices.rms == pytest.approx(VEL_NOISE, rel=0.05)
+
+
 def test_tuning_of_the_recorded_position_meets_the_bound(models):
     tun = analyze_tuning([POSITION], models, recorded_gains=(0.15, 0.3))
     assert tun.result.feasible and tun.result.verified
