@@ -176,3 +176,45 @@ def test_a_bag_without_loop_topics_raises_with_what_it_holds(session, tmp_path):
     with pytest.raises(BagError, match=r"sample rate is unknown.*") as info:
         split_experiments(read_bag(path))
     assert "/accel" in str(info.value)
+
+
+def test_lock_step_resends_at_start_up_are_no_problem(session, clean, tmp_path):
+    # A clean lock-step start: plant_sim re-sends the unanswered sample 0 (joint_states and
+    # accel, twice), the excitation re-publishes the values 0..20 it had sent for it.
+    from _bagsim import IMU, JS
+
+    from flexarm_ros.io import cdr
+
+    s = session
+    acc = np.zeros((1, 3))
+    acc[0, 1] = s.acceleration[0]
+    joint0 = cdr.encode_joint_states(s.stamps[:1], names=["motor_joint"],
+                                     position=s.response.output("motor_angle")[:1],
+                                     velocity=s.velocity[:1], effort=s.effort[:1])[0].tobytes()
+    accel0 = cdr.encode_imu(s.stamps[:1], linear_acceleration=acc,
+                            frame_id="arm_accelerometer")[0].tobytes()
+    values = cdr.encode_joint_states(s.stamps[:21], names=["excitation"],
+                                     effort=s.excitation_value[:21])
+    t0 = int(s.stamps[0])
+    extra = [("joint_states", JS, t0 + 3000 + 50 * i, joint0) for i in (1, 2)]
+    extra += [("accel", IMU, t0 + 4000 + 50 * i, accel0) for i in (1, 2)]
+    extra += [("excitation/signal", JS, int(s.stamps[20]) + 1050 + j, values[j].tobytes())
+              for j in range(21)]
+    path = write_flexarm_bag(tmp_path / "resends", s, extra=tuple(extra))
+    bag = read_bag(path)
+    assert bag.issues == ()
+    exps = split_experiments(bag)
+    assert exps.issues == ()
+    (run,) = exps.identification
+    np.testing.assert_array_equal(run.u, clean.identification[0].u)
+    np.testing.assert_array_equal(run.y, clean.identification[0].y)
+    assert len(exps.closed_loop) == len(clean.closed_loop) == 2
+    # ... while a real duplicate (same stamp, other content) is still a problem
+    other = cdr.encode_joint_states(s.stamps[:1], names=["motor_joint"],
+                                    position=s.response.output("motor_angle")[:1],
+                                    velocity=s.velocity[:1] + 0.5,
+                                    effort=s.effort[:1])[0].tobytes()
+    path = write_flexarm_bag(tmp_path / "duplicate", s, extra=(
+        *extra, ("joint_states", JS, t0 + 3000 + 150, other)))
+    kinds = [(i.kind, i.topic) for i in read_bag(path).issues]
+    assert kinds == [("duplicate_stamps", "/joint_states")]

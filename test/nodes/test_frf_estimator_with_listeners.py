@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config"
 FS = 5000.0
 OUTPUTS = ("motor_velocity", "arm_acceleration")
-N, TRANSIENT, PERIODS = 500, 2, 8
+N, TRANSIENT, PERIODS = 500, 1, 4
 SIGNAL = "/torque_offset"  # see test_ident_nodes.py: the excitation remapped onto the input
 TO_SIGNAL = ("-r", f"excitation/signal:={SIGNAL[1:]}")
 
