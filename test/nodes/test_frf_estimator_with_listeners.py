@@ -6,9 +6,9 @@ subscribers) the samples queue up in its subscriptions' history. The burst test 
 deterministic: the test process publishes a whole experiment at once, faster than the
 estimator's callbacks run, as a loop does while the estimator is starved.
 
-In the loop test, plant_sim (lock-step), velocity_controller, excitation and frf_estimator run as in
-test_ident_nodes.py, and two more processes (test/nodes/loop_listener.py) subscribe every loop
-topic at full rate, as a user's own recorders would. The identification must complete with a
+In the loop test, plant_sim (lock-step), velocity_controller, excitation and frf_estimator run
+as in test_ident_nodes.py, and two more processes (test/nodes/loop_listener.py) subscribe every
+loop topic at full rate, as a user's own recorders would. The identification must complete with a
 gap-free record, and the estimator's FRF must equal :func:`flexarm_ros.ident.estimate_frf` on
 the samples the test process recorded. DDS isolation: test/conftest.py.
 """
