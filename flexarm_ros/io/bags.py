@@ -1818,19 +1818,15 @@ def _take(value: Any, keep: NDArray[np.bool_]) -> Any:  # noqa: ANN401
     return value
 
 
-def _same_message(fields: Mapping[str, Any], n: int, i: int, j: int) -> bool:
-    """Whether messages i and j of a topic have equal decoded fields (NaN equals NaN)."""
+def _content(fields: Mapping[str, Any], n: int, i: int) -> tuple[Any, ...]:
+    """The decoded fields of message i of a topic as a hashable value (arrays as bytes)."""
+    key: list[Any] = []
     for value in fields.values():
         if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n:
-            a, b = value[i], value[j]
-            if value.dtype.kind in "fc":
-                if not np.array_equal(a, b, equal_nan=True):
-                    return False
-            elif not np.array_equal(a, b):
-                return False
-        elif isinstance(value, list) and len(value) == n and value[i] != value[j]:
-            return False
-    return True
+            key.append(value[i].tobytes())
+        elif isinstance(value, list) and len(value) == n:
+            key.append(repr(value[i]))
+    return tuple(key)
 
 
 def _drop_resends(topic: TopicData) -> TopicData:
@@ -1838,24 +1834,27 @@ def _drop_resends(topic: TopicData) -> TopicData:
 
     A lock-step plant re-sends an unanswered sample, and the excitation the values it sent for
     it, with the same stamp and the same content: a reader has that message already, so it is
-    not a duplicate sample, and it is read once. Same stamp with other content stays (and is
-    reported as ``duplicate_stamps``).
+    not a duplicate sample, and it is read once (its first receipt). Same stamp with other
+    content stays (and is reported as ``duplicate_stamps``). A topic whose stamps are mostly
+    not distinct (unstamped, or a constant stamp) has no samples to repeat and stays whole.
     """
     if topic.stamp is None or topic.count < 2:
         return topic
     n = topic.count
-    order = np.argsort(topic.stamp, kind="stable")  # equal stamps keep their log-time order
+    order = np.argsort(topic.stamp, kind="stable")
     repeat = np.flatnonzero(np.diff(topic.stamp[order]) == 0) + 1
-    if repeat.size == 0:
+    if repeat.size == 0 or 2 * repeat.size > n:
         return topic
+    shared = np.zeros(n, dtype=bool)  # messages whose stamp another message has too
+    shared[order[repeat]] = shared[order[repeat - 1]] = True
     keep = np.ones(n, dtype=bool)
-    first_of = {}
-    for r in repeat.tolist():
-        start = first_of.setdefault(int(topic.stamp[order[r]]), r - 1)
-        j = int(order[r])
-        if any(_same_message(topic.fields, n, int(order[q]), j) for q in range(start, r)
-               if keep[order[q]]):
-            keep[j] = False
+    seen: set[tuple[int, tuple[Any, ...]]] = set()
+    for i in np.flatnonzero(shared).tolist():  # in log-time order: the first receipt stays
+        key = (int(topic.stamp[i]), _content(topic.fields, n, i))
+        if key in seen:
+            keep[i] = False
+        else:
+            seen.add(key)
     if keep.all():
         return topic
     return TopicData(topic.name, topic.msgtype, topic.log_time[keep], topic.publish_time[keep],

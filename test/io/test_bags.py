@@ -645,3 +645,12 @@ def test_exact_resends_are_read_once_and_real_duplicates_still_reported(tmp_path
     np.testing.assert_array_equal(sig["position"][:, 0], np.arange(100.0))
     np.testing.assert_array_equal(sig.log_time, _stamps(signal_k.size, t0=5 * 10**9)[
         np.r_[0:21, 42:121]])  # the first receipt of each message is kept
+
+
+def test_an_unstamped_topic_keeps_its_repeated_messages(tmp_path):
+    with BagWriter(tmp_path / "bag") as w:  # e.g. a command topic a foreign node never stamps
+        w.write_joint_states("torque_cmd", np.zeros(50, dtype=np.int64), names=["m"],
+                             effort=np.arange(50.0) % 3, log_time=_stamps(50))
+    bag = read_bag(tmp_path / "bag")
+    assert bag["torque_cmd"].count == 50
+    np.testing.assert_array_equal(bag["torque_cmd"]["effort"][:, 0], np.arange(50.0) % 3)
