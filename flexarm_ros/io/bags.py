@@ -1864,25 +1864,46 @@ def _recover(directory: Path, *, finalise: bool) -> tuple[Path, list[str]]:
     return _write_metadata(directory, info), notes
 
 
-def _decode_unknown(msgtype: str, msgdef: str, payload: list[bytes]) -> tuple[dict, str | None]:
-    """Deserialise messages of a type without fast decoder with rosbags."""
+def _deserialize(store: Any, data: bytes, msgtype: str) -> Any:  # noqa: ANN401 - rosbags
+    """One CDR message with rosbags, accepting bytes after its last field.
+
+    rosbags' ``deserialize_cdr`` refuses more than 3 bytes after the message ("size
+    mismatch"); ``rclpy.serialization`` (Fast CDR) leaves 8 padding bytes after e.g. an
+    ``rcl_interfaces/msg/ParameterEvent``, which are not part of it.
+    """
+    if len(data) < 4 or data[:2] not in (b"\x00\x00", b"\x00\x01"):
+        return store.deserialize_cdr(data, msgtype)  # raises its own error
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    message, _ = func(memoryview(data)[4:], 0, msgdef.cls, store)
+    return message
+
+
+def _decode_unknown(msgtype: str, msgdef: str, payload: list[bytes]
+                    ) -> tuple[dict, str | None, dict[int, str]]:
+    """Deserialise messages of a type without fast decoder with rosbags.
+
+    Returns the fields (``messages`` or ``raw``), why the type is unknown (None when it is
+    known), and the index -> reason of each message that does not deserialise.
+    """
     store = _jazzy()
     if msgtype not in store.fielddefs:
         if not msgdef:
-            return {"raw": payload}, "no message definition is embedded or known"
+            return {"raw": payload}, "no message definition is embedded or known", {}
         store = get_typestore(Stores.ROS2_JAZZY)
         try:
             store.register(get_types_from_msg(msgdef, msgtype))
         except Exception as err:  # noqa: BLE001 - rosbags parser errors of foreign definitions
-            return {"raw": payload}, f"its embedded definition does not parse ({err})"
-    messages, failed = [], 0
-    for data in payload:
+            return {"raw": payload}, f"its embedded definition does not parse ({err})", {}
+    messages: list[Any] = []
+    invalid: dict[int, str] = {}
+    for i, data in enumerate(payload):
         try:
-            messages.append(store.deserialize_cdr(data, msgtype))
-        except Exception:  # noqa: BLE001 - rosbags SerdeError and struct errors
+            messages.append(_deserialize(store, data, msgtype))
+        except Exception as err:  # noqa: BLE001 - rosbags SerdeError and struct errors
             messages.append(None)
-            failed += 1
-    return {"messages": messages}, (f"{failed} messages do not deserialise" if failed else None)
+            invalid[i] = f"not a {msgtype} in CDR ({type(err).__name__}: {err})"
+    return {"messages": messages}, None, invalid
 
 
 def _assemble_topic(
@@ -1937,7 +1958,7 @@ def _assemble_topic(
                 payload[int(where[start + j])] = data.tobytes() if isinstance(
                     data, np.ndarray) else bytes(data)
             start += len(block)
-        fields, problem = _decode_unknown(msgtype, msgdef, payload)
+        fields, problem, invalid = _decode_unknown(msgtype, msgdef, payload)
         if problem:
             issues.append(BagIssue("unknown_type", name, (
                 f"Topic {name!r} has type {msgtype!r} and {problem}; its {n} messages are "
@@ -1963,6 +1984,50 @@ def _take(value: Any, keep: NDArray[np.bool_]) -> Any:  # noqa: ANN401
     if isinstance(value, list) and len(value) == keep.size:
         return [v for v, k in zip(value, keep.tolist(), strict=True) if k]
     return value
+
+
+def _content(fields: Mapping[str, Any], n: int, i: int) -> tuple[Any, ...]:
+    """The decoded fields of message i of a topic as a hashable value (arrays as bytes)."""
+    key: list[Any] = []
+    for value in fields.values():
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n:
+            key.append(value[i].tobytes())
+        elif isinstance(value, list) and len(value) == n:
+            key.append(repr(value[i]))
+    return tuple(key)
+
+
+def _drop_resends(topic: TopicData) -> TopicData:
+    """The topic without messages that repeat an earlier message of it exactly.
+
+    A lock-step plant re-sends an unanswered sample, and the excitation the values it sent for
+    it, with the same stamp and the same content: a reader has that message already, so it is
+    not a duplicate sample, and it is read once (its first receipt). Same stamp with other
+    content stays (and is reported as ``duplicate_stamps``). A topic whose stamps are mostly
+    not distinct (unstamped, or a constant stamp) has no samples to repeat and stays whole.
+    """
+    if topic.stamp is None or topic.count < 2:
+        return topic
+    n = topic.count
+    order = np.argsort(topic.stamp, kind="stable")
+    repeat = np.flatnonzero(np.diff(topic.stamp[order]) == 0) + 1
+    if repeat.size == 0 or 2 * repeat.size > n:
+        return topic
+    shared = np.zeros(n, dtype=bool)  # messages whose stamp another message has too
+    shared[order[repeat]] = shared[order[repeat - 1]] = True
+    keep = np.ones(n, dtype=bool)
+    seen: set[tuple[int, tuple[Any, ...]]] = set()
+    for i in np.flatnonzero(shared).tolist():  # in log-time order: the first receipt stays
+        key = (int(topic.stamp[i]), _content(topic.fields, n, i))
+        if key in seen:
+            keep[i] = False
+        else:
+            seen.add(key)
+    if keep.all():
+        return topic
+    return TopicData(topic.name, topic.msgtype, topic.log_time[keep], topic.publish_time[keep],
+                     topic.stamp[keep], {k: _take(v, keep) for k, v in topic.fields.items()},
+                     topic.offered_qos_profiles)
 
 
 def _check_stamps(topic: TopicData, issues: list[BagIssue]) -> None:
@@ -2033,7 +2098,10 @@ def read_bag(
         first, which finishes the MCAP files and writes ``metadata.yaml``. With False, or when
         the bag is still being recorded, the files are read as they are without being changed.
     check : bool
-        Check the header stamps (order, duplicates, gaps) of stamped topics.
+        Check the header stamps (order, duplicates, gaps) of stamped topics. A message that
+        repeats an earlier message of its topic exactly (same stamp, same content: the
+        lock-step re-send of an unanswered sample and of the excitation values sent for it)
+        is read once in any case, and is not a duplicate.
 
     Returns
     -------
@@ -2158,6 +2226,7 @@ def read_bag(
                 f"metadata.yaml lists {listed_count} messages on {tname!r} but the storage "
                 f"holds {have} ({listed_count - have:+d} missing); read the {have} present."
             )))
+    result = {name: _drop_resends(topic) for name, topic in result.items()}
     if check:
         for topic in result.values():
             _check_stamps(topic, issues)

@@ -33,6 +33,7 @@ REPO = Path(__file__).resolve().parents[2]
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS = "sensor_msgs/msg/JointState"
 IMU = "sensor_msgs/msg/Imu"
+PE = "rcl_interfaces/msg/ParameterEvent"
 DT_NS = 200_000  # 5 kHz
 
 
@@ -655,3 +656,86 @@ def test_compressed_chunks_read(tmp_path):
         np.testing.assert_array_equal(bag["js"]["position"][:, 0], np.arange(2000.0))
         assert bag.issues == ()
     shutil.rmtree(tmp_path / "zstd")
+
+
+def test_parameter_events_serialized_by_rclpy_are_decoded(tmp_path):
+    # rclpy.serialization (Fast CDR) leaves padding after the last field, which rosbags'
+    # deserialize_cdr refuses as a "size mismatch": the messages are still well-formed.
+    rclpy_serialization = pytest.importorskip("rclpy.serialization")
+    from builtin_interfaces.msg import Time
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+
+    def event(k: int) -> bytes:
+        msg = ParameterEvent(stamp=Time(sec=1_766_340_000 + k, nanosec=5),
+                             node="/velocity_controller", changed_parameters=[Parameter(
+                                 name="notch.frequency",
+                                 value=ParameterValue(type=3, double_value=2500.0 + k))])
+        return rclpy_serialization.serialize_message(msg)
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    raw = [event(k) for k in range(3)]
+    good = bytes(store.serialize_cdr(_rosbags_event(store, 0), PE))
+    assert len(raw[0]) > len(good)  # the trailing bytes this test is about
+    with BagWriter(tmp_path / "bag") as w:
+        tid = w.add_topic("/parameter_events", PE)
+        for k, data in enumerate(raw):
+            w.write(tid, 10 + k, data)
+        w.write(tid, 20, raw[0][:40])  # truncated: really undecodable
+    bag = read_bag(tmp_path / "bag")
+    assert [i.kind for i in bag.issues] == ["undecodable"]
+    assert "rcl_interfaces/msg/ParameterEvent" in bag.issues[0].message
+    assert bag.issues[0].message.startswith("1 of 4 messages on '/parameter_events' cannot")
+    msgs = bag["parameter_events"]["messages"]
+    assert len(msgs) == 3
+    assert [m.changed_parameters[0].value.double_value for m in msgs] == [2500.0, 2501.0, 2502.0]
+    assert [m.stamp.sec for m in msgs] == [1_766_340_000, 1_766_340_001, 1_766_340_002]
+    assert {m.node for m in msgs} == {"/velocity_controller"}
+
+
+def _rosbags_event(store, k: int):  # noqa: ANN202 - rosbags message
+    t = store.types
+    return t["rcl_interfaces/msg/ParameterEvent"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=1_766_340_000 + k, nanosec=5),
+        node="/velocity_controller", new_parameters=[], deleted_parameters=[],
+        changed_parameters=[t["rcl_interfaces/msg/Parameter"](
+            name="notch.frequency", value=t["rcl_interfaces/msg/ParameterValue"](
+                type=3, bool_value=False, integer_value=0, double_value=2500.0 + k,
+                string_value="", byte_array_value=np.zeros(0, np.uint8),
+                bool_array_value=np.zeros(0, bool), integer_array_value=np.zeros(0, np.int64),
+                double_array_value=np.zeros(0), string_array_value=[]))])
+
+
+def test_exact_resends_are_read_once_and_real_duplicates_still_reported(tmp_path):
+    # What a clean lock-step start-up records: plant_sim re-sends the unanswered sample 0
+    # (twice here), the excitation re-publishes the values 0..20 it sent for it; and, later,
+    # one real duplicate: sample 50 twice with different content.
+    st = _stamps(100)
+    joint_k = np.r_[0, 0, 0, 1:51, 50, 51:100]
+    joint_pos = np.r_[0.0, 0.0, 0.0, np.arange(1.0, 51.0), 7.5, np.arange(51.0, 100.0)]
+    signal_k = np.r_[0:21, 0:21, 21:100]
+    with BagWriter(tmp_path / "bag") as w:
+        w.write_joint_states("joint_states", st[joint_k], names=["m"], position=joint_pos,
+                             log_time=_stamps(joint_k.size, t0=5 * 10**9))
+        w.write_joint_states("excitation/signal", st[signal_k], names=["excitation"],
+                             position=signal_k.astype(float), effort=np.sin(signal_k),
+                             log_time=_stamps(signal_k.size, t0=5 * 10**9))
+    bag = read_bag(tmp_path / "bag")
+    assert [(i.kind, i.topic) for i in bag.issues] == [("duplicate_stamps", "/joint_states")]
+    assert bag.issues[0].message.startswith("1 of 101 messages on '/joint_states'")
+    np.testing.assert_array_equal(bag["joint_states"].stamp, st[np.r_[0:51, 50, 51:100]])
+    np.testing.assert_array_equal(bag["joint_states"]["position"][:, 0],
+                                  np.r_[np.arange(51.0), 7.5, np.arange(51.0, 100.0)])
+    sig = bag["excitation/signal"]
+    np.testing.assert_array_equal(sig.stamp, st)
+    np.testing.assert_array_equal(sig["position"][:, 0], np.arange(100.0))
+    np.testing.assert_array_equal(sig.log_time, _stamps(signal_k.size, t0=5 * 10**9)[
+        np.r_[0:21, 42:121]])  # the first receipt of each message is kept
+
+
+def test_an_unstamped_topic_keeps_its_repeated_messages(tmp_path):
+    with BagWriter(tmp_path / "bag") as w:  # e.g. a command topic a foreign node never stamps
+        w.write_joint_states("torque_cmd", np.zeros(50, dtype=np.int64), names=["m"],
+                             effort=np.arange(50.0) % 3, log_time=_stamps(50))
+    bag = read_bag(tmp_path / "bag")
+    assert bag["torque_cmd"].count == 50
+    np.testing.assert_array_equal(bag["torque_cmd"]["effort"][:, 0], np.arange(50.0) % 3)
