@@ -88,7 +88,9 @@ sec. 3.7-3.8; recorded in ``~/state`` as part of ``additive_torque``).
 
 Watchdog: when no encoder sample has arrived for ``watchdog.timeout`` s of wall time since the
 last sample was received or answered (armed by the first sample; 0 = off; not while a sample
-waits for its synchronous additive input, which has its own timeout), the controller is held
+waits for its synchronous additive input, which has its own timeout; a ``joint_states`` message
+without a finite velocity is rejected, counted in ``rejected_samples`` with a throttled warning,
+and is no sample for the watchdog: bad feedback is lost feedback), the controller is held
 (its state frozen, integrator included), zero torque is published (then again every check
 period ``timeout/10`` while tripped), and ``held`` = 1 is reported on ``~/state``, in
 ``~/status`` and in the log. The next sample releases it: the controller resumes from the
@@ -562,8 +564,15 @@ class VelocityControllerNode(Node):
             self._complete(pending[0], ns, pending[2], self._offsets.pop(ns))
 
     def _on_joint_states(self, msg: JointState) -> None:
-        if not msg.velocity:
+        if not msg.velocity or not math.isfinite(msg.velocity[0]):
+            # A rejected sample is no sample: it neither refreshes nor releases the watchdog,
+            # so a stream of bad feedback ends in zero torque within watchdog.timeout.
             self.rejected_samples += 1
+            self.get_logger().warning(
+                f"joint_states without a finite velocity[0] ({list(msg.velocity)[:1]!r}): "
+                "sample rejected, counted as no sample by the watchdog",
+                throttle_duration_sec=1.0,
+            )
             return
         self._last_sample_wall = time.monotonic()
         if self._tripped:

@@ -214,3 +214,20 @@ class Probe:
         self.executor.shutdown()  # the parameter clients go with the node
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
+
+
+def processes_fixture(tmp_path: Path) -> Any:
+    """Pytest fixture body: the :class:`Processes` of one test, stopped at teardown.
+
+    ``procs = pytest.fixture(processes_fixture)`` in a conftest (test/faults/conftest.py).
+    """
+    p = Processes(tmp_path)
+    yield p
+    p.stop_all()
+
+
+def probe_fixture() -> Any:
+    """Pytest fixture body: a :class:`Probe`, closed at teardown (see processes_fixture)."""
+    side = Probe("fault_probe")
+    yield side
+    side.close()
