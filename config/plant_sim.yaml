@@ -18,6 +18,7 @@ plant_sim:
       actuator_damping: 0.7
     load_position: 0.19            # [m], live
     command_limit: 28.8            # [N m] commands beyond are rejected
+    command_timeout: 0.05          # [s] real time: no valid command this long -> zero torque; 0 = off
     realism:
       encoder_bits: 20             # bits/rev (0 = off)
       position_noise_std: 0.0      # [rad]

@@ -19,13 +19,19 @@ Topics (all relative, SI units)
     Simulated time, one message per sample (published right after the sample's ``joint_states``
     and ``accel``).
 ``~/status`` (std_msgs/String, published at 2 Hz): JSON with step, time, load position,
-    counters (rejected commands, lock-step timeouts, stale commands).
+    counters (rejected commands, lock-step timeouts, stale commands, command timeouts) and the
+    flag ``command_timed_out``.
 
 Timing modes (parameter ``timing_mode``, read-only)
 ---------------------------------------------------
 ``real_time``: a wall-clock timer (1 ms) steps the model through every sample that is due at
 ``sample_rate``, with the latest command held (samples are published in bursts; simulated time
 tracks wall time, ``real_time_overruns`` counts samples skipped when the process falls behind).
+Command watchdog (real time, like a drive's): when no *valid* command (finite, within
+``command_limit``) has arrived for ``command_timeout`` s of wall time since the last one (armed
+by the first valid command; 0 = off), the held command becomes zero torque from the next sample
+on, ``command_timed_out`` is set in ``~/status``, ``command_timeouts`` counted and a warning
+logged; the next valid command clears it. A rejected command does not count as a command.
 ``lock_step``: once ``torque_cmd`` has a publisher and ``joint_states`` a subscriber, sample k is
 published and step k+1 is computed only when the command stamped with sample k's time arrives
 (the graph can list a subscriber before DDS delivers to it: sample 0 goes out 0.1 s after both
@@ -90,6 +96,10 @@ class PlantSimNode(Node):
         self.stale_commands = 0
         self.commands_received = 0
         self.overruns = 0
+        self.command_timeouts = 0
+        self.command_timeout = float(self._param("command_timeout"))
+        self._command_timed_out = False
+        self._last_command_wall: float | None = None  # wall time of the last valid command
         self._t0 = 0.0
         self._started = False
         self._waiting_since = 0.0
@@ -156,6 +166,9 @@ class PlantSimNode(Node):
         declare(self, "command_limit", 28.8,
                 "Commands above this magnitude are rejected and the last good one held [N m].",
                 low=0.0)
+        declare(self, "command_timeout", 0.05,
+                "Real time: no valid command for this long -> zero torque [s]; 0 = off "
+                "(lock-step: lock_step.timeout).", read_only=True, low=0.0, high=3600.0)
         declare(self, "realism.encoder_bits", 20, "Encoder bits per revolution (0 = off).",
                 read_only=True, low=0, high=40)
         declare(self, "realism.position_noise_std", 0.0, "Encoder noise [rad].", read_only=True, low=0.0)
@@ -264,7 +277,11 @@ class PlantSimNode(Node):
             return
         self.commands_received += 1
         if not self.lock_step:
-            self.sim.apply(float(msg.effort[0]))
+            if self.sim.apply(float(msg.effort[0])):
+                self._last_command_wall = time.monotonic()
+                if self._command_timed_out:
+                    self._command_timed_out = False
+                    self.get_logger().info("valid torque commands again: command timeout cleared")
             return
         if not self._started or stamp_to_ns(msg.header.stamp) != self._current_stamp_ns:
             self.stale_commands += 1
@@ -307,6 +324,7 @@ class PlantSimNode(Node):
             self._t0 = now
             self._publish_sample()
             return
+        self._check_command_timeout(now)
         due = int((now - self._t0) * self.sample_rate) - self.sim.step_index
         if due > 100:
             self.overruns += due - 100
@@ -315,6 +333,23 @@ class PlantSimNode(Node):
         for _ in range(max(due, 0)):
             self.sim.advance()
             self._publish_sample()
+
+    def _check_command_timeout(self, now: float) -> None:
+        """Real time: zero torque once no valid command came for ``command_timeout`` s."""
+        last = self._last_command_wall
+        if self._command_timed_out or last is None or self.command_timeout <= 0.0:
+            return
+        silent = now - last
+        if silent < self.command_timeout:
+            return
+        self._command_timed_out = True
+        self.command_timeouts += 1
+        self.sim.stop_torque()
+        self.get_logger().warning(
+            f"no valid torque command for {silent:.3f} s (command_timeout "
+            f"{self.command_timeout:g} s): zero torque applied",
+            throttle_duration_sec=1.0,
+        )
 
     def _publish_status(self) -> None:
         status = {
@@ -326,6 +361,8 @@ class PlantSimNode(Node):
             "stale_commands": self.stale_commands,
             "commands_received": self.commands_received,
             "real_time_overruns": self.overruns,
+            "command_timeouts": self.command_timeouts,
+            "command_timed_out": self._command_timed_out,
         }
         self._pub_status.publish(String(data=json.dumps(status)))
 

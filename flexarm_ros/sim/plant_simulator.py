@@ -227,6 +227,13 @@ class PlantSimulator:
         self._rom = new_rom
         self.load_position = position
 
+    def stop_torque(self) -> None:
+        """Hold a zero command from the current sample on (a drive's command-loss reaction).
+
+        The next accepted :meth:`apply` replaces it; ``rejected_commands`` is unchanged.
+        """
+        self.held_command = 0.0
+
     def validate_command(self, command: float) -> str | None:
         """Reason why ``command`` [N m] would be rejected, or None if it is acceptable."""
         if not isinstance(command, (int, float)) or not math.isfinite(command):

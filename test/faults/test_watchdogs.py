@@ -90,3 +90,59 @@ def test_non_finite_feedback_stream_trips_the_watchdog_within_its_timeout(
     last = json.loads(status[-1][1].data)
     assert last["held"] is True and last["watchdog_trips"] == 1 and last["samples"] == answered
 
+def test_killed_controller_leaves_plant_sim_at_zero_torque_within_its_command_timeout(
+    procs: Processes, probe: Probe
+) -> None:
+    """Real time: the controller drives 14.4 N m, then is killed (SIGKILL) and a stray source
+    sends only NaN commands: plant_sim applies zero torque within ``command_timeout``."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    # The YAML's 50 ms (a drive's) trips now and then on a loaded 2-core machine, whose
+    # processes stall for a few 100 ms: the test sets a longer one.
+    timeout = 0.5
+    joints = probe.record("/joint_states", JointState, qos_profile_sensor_data)
+    status: list[tuple[float, Any]] = probe.record("/plant_sim/status", String, reliable(100))
+    procs.start(node_command("plant_sim", *params(command_timeout=timeout),
+                             params_file=PLANT_CONFIG), "plant_sim")
+    controller = procs.start(
+        node_command("velocity_controller",
+                     *params(reference__profile="step", reference__amplitude=1000.0),
+                     params_file=CONTROLLER_CONFIG),
+        "velocity_controller",
+    )
+    probe.spin_until(lambda: len(joints) > 50 and all(
+        m.effort[0] == pytest.approx(U_MAX) for _, m in joints[-50:]), 90.0,
+        "the plant running at the controller's 14.4 N m")
+    probe.spin_until(lambda: bool(status) and json.loads(status[-1][1].data)[
+        "commands_received"] > 0, 5.0, "a status of the running loop")
+    probe.spin_until(lambda: not json.loads(status[-1][1].data).get("command_timed_out"), 5.0,
+                     "a status without a command timeout")
+
+    controller.kill()  # SIGKILL: no last command, no clean-up
+    t_kill = time.monotonic()
+    controller.wait(timeout=5.0)
+    stray = probe.publisher("/torque_cmd", JointState, qos_profile_sensor_data)
+    nan_cmd = JointState()
+    nan_cmd.name = ["motor_joint"]
+    nan_cmd.effort = [math.nan]
+    n_before = len(joints)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:  # a source that sends only invalid commands
+        stray.publish(nan_cmd)
+        probe.spin_for(0.005)
+    after = joints[n_before:]
+    zeros = [t for t, m in after if m.effort[0] == 0.0]
+    assert zeros, f"plant_sim still applies {after[-1][1].effort[0]!r} N m 3 s after the kill"
+    reaction = zeros[0] - t_kill
+    print(f"\ncontroller killed: plant_sim torque zero after {reaction:.3f} s "
+          f"(command_timeout {timeout} s)")
+    assert reaction <= timeout + 0.25, reaction
+    # From then on zero, while the NaN commands kept coming (a rejected command is no command).
+    first = next(i for i, (_, m) in enumerate(after) if m.effort[0] == 0.0)
+    assert all(m.effort[0] == 0.0 for _, m in after[first:])
+    assert after[-1][0] - zeros[0] > 2.0
+    probe.spin_for(1.0)
+    last = json.loads(status[-1][1].data)
+    assert last["command_timed_out"] is True
+    assert last["command_timeouts"] >= 1
+    assert last["rejected_commands"] > 100

@@ -257,3 +257,17 @@ def test_constructor_errors(family: RomFamily) -> None:
     no_velocity = Plant([[0.0]], [[1.0]], [[1.0]], [[0.0]], output_names=("motor_angle",))
     with pytest.raises(SimulationError, match="has no output 'motor_velocity'"):
         PlantSimulator(no_velocity, DT)
+
+
+def test_stop_torque_holds_zero_until_the_next_accepted_command(family: RomFamily) -> None:
+    sim = PlantSimulator(family, DT, command_limit=10.0)
+    assert sim.apply(5.0)
+    sim.advance()
+    assert sim.applied_torque == 5.0
+    sim.stop_torque()
+    assert not sim.apply(math.nan)  # a rejected command does not bring the old one back
+    sim.advance()
+    assert sim.applied_torque == 0.0 and sim.rejected_commands == 1
+    assert sim.apply(3.0)
+    sim.advance()
+    assert sim.applied_torque == 3.0
