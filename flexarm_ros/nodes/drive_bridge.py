@@ -128,6 +128,7 @@ class DriveBridgeNode(Node):
             self.set_parameters([Parameter("gains.p", value=kp), Parameter("gains.i", value=ki)])
         self._setting_gains = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
         self.create_service(Trigger, "~/enable", self._srv_enable)
         self.create_service(Trigger, "~/disable", self._srv_disable)
         if bool(self._param("auto_enable")):
@@ -232,13 +233,13 @@ class DriveBridgeNode(Node):
         )
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate the whole request; the drive's gains are written last (the one step that can
+        fail at the drive, both gains or neither), the command limit in _post_set_parameters."""
         if self._setting_gains:
             return SetParametersResult(successful=True)
         names = {p.name: p.value for p in params}
-        if "command_limit" in names:
-            if not float(names["command_limit"]) > 0.0:
-                return SetParametersResult(successful=False, reason=f"command_limit must be > 0 N m, got {names['command_limit']!r}.")
-            self.bridge.set_command_limit(float(names["command_limit"]))
+        if "command_limit" in names and not float(names["command_limit"]) > 0.0:
+            return SetParametersResult(successful=False, reason=f"command_limit must be > 0 N m, got {names['command_limit']!r}.")
         if "gains.p" in names or "gains.i" in names:
             if self.mode is not DriveMode.CSV:
                 return SetParametersResult(successful=False, reason="The drive's velocity-loop gains apply in CSV mode only.")
@@ -250,6 +251,12 @@ class DriveBridgeNode(Node):
                 return SetParametersResult(successful=False, reason=str(err))
             self.get_logger().info(f"drive velocity-loop gains set to kp={kp!r}, ki={ki!r}")
         return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply an accepted request's command limit (after the whole request was validated)."""
+        for p in params:
+            if p.name == "command_limit":
+                self.bridge.set_command_limit(float(p.value))
 
     # ---------------------------------------------------------------- sensors
     def _on_sample(self, sample: Sample) -> None:

@@ -76,9 +76,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import (
     DurabilityPolicy,
@@ -161,12 +162,30 @@ def _latched(depth: int = 1) -> QoSProfile:
     )
 
 
+#: Live parameters with a rule beyond their descriptor's range (see _parameter_reason).
+_CHECKED = ("load_position", "min_input_snr")
+
+
+def _parameter_reason(name: str, value: Any) -> str | None:
+    """Why ``value`` is invalid for the live parameter ``name`` (None if valid)."""
+    if name == "load_position" and not (math.isnan(value) or (math.isfinite(value) and value > 0)):
+        return f"Parameter load_position must be a position > 0 m or NaN (unknown), got {value!r}."
+    if name == "min_input_snr" and not math.isfinite(value):
+        return f"Parameter min_input_snr must be finite, got {value!r}."
+    return None
+
+
 class FrfEstimatorNode(Node):
     """Thin ROS adapter around :class:`flexarm_ros.ident.StreamingFrf`."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("frf_estimator", **kwargs)
         self._declare_parameters()
+        for name in _CHECKED:
+            reason = _parameter_reason(name, self._param(name))
+            if reason is not None:
+                raise ConfigError(reason)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.outputs = tuple(str(v) for v in self._param("outputs"))
         bad = [o for o in self.outputs if o not in OUTPUTS]
         if not self.outputs or bad or len(set(self.outputs)) != len(self.outputs):
@@ -281,6 +300,14 @@ class FrfEstimatorNode(Node):
 
     def _param(self, name: str) -> Any:
         return self.get_parameter(name).value
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate the whole request; the values are read where they are used."""
+        for p in params:
+            reason = _parameter_reason(p.name, p.value)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
 
     # ---------------------------------------------------------------- inputs
     def _index(self, stamp: Any) -> int | None:

@@ -40,7 +40,9 @@ should ignore a duplicate stamp);
 after ``lock_step.timeout`` seconds of wall time the held command is applied instead and
 ``lock_step_timeouts`` is incremented.
 
-Parameters: see :func:`PlantSimNode._declare_parameters`; ``load_position`` [m] is live.
+Parameters: see :func:`PlantSimNode._declare_parameters`; ``load_position`` [m] and
+``command_limit`` [N m] are live. A request is validated whole before anything changes (an
+atomic request with one invalid value changes nothing) and applied after it was accepted.
 """
 
 from __future__ import annotations
@@ -117,6 +119,7 @@ class PlantSimNode(Node):
         self._imu_msg.linear_acceleration_covariance = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
         self._clock_msg = Clock()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
         period = 1.0 / self.sample_rate
         if self.lock_step:
             self._timer = self.create_timer(0.005, self._lock_step_poll)
@@ -226,20 +229,27 @@ class PlantSimNode(Node):
         )
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate the whole request; nothing changes here (see _post_set_parameters)."""
         for p in params:
             if p.name == "load_position":
                 try:
-                    self.sim.set_load_position(float(p.value))
+                    self.sim.check_load_position(float(p.value))
                 except FlexarmError as err:
                     return SetParametersResult(successful=False, reason=str(err))
+            elif p.name == "command_limit" and not float(p.value) > 0.0:
+                return SetParametersResult(
+                    successful=False, reason=f"command_limit must be > 0 N m, got {p.value!r}."
+                )
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply an accepted request (all of it, between two samples)."""
+        for p in params:
+            if p.name == "load_position":
+                self.sim.set_load_position(float(p.value))
                 self.get_logger().info(f"load position set to {p.value!r} m")
             elif p.name == "command_limit":
-                if not float(p.value) > 0.0:
-                    return SetParametersResult(
-                        successful=False, reason=f"command_limit must be > 0 N m, got {p.value!r}."
-                    )
                 self.sim.command_limit = float(p.value)
-        return SetParametersResult(successful=True)
 
     # -------------------------------------------------------------- stepping
     def _publish_sample(self) -> None:

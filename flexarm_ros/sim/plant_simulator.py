@@ -216,9 +216,8 @@ class PlantSimulator:
         SimulationError
             If the simulator runs a fixed plant.
         """
-        if self._family is None:
-            raise SimulationError("The simulator runs a fixed plant; load position is not live.")
-        position = self._family.check_position(position)
+        position = self.check_load_position(position)
+        assert self._family is not None
         new_rom = self._family.at(position)
         assert self._rom is not None
         transfer = state_transfer(self._rom, new_rom)
@@ -226,6 +225,22 @@ class PlantSimulator:
         self.discrete = DiscretePlant(new_rom.plant, self.sample_time, x0=x)
         self._rom = new_rom
         self.load_position = position
+
+    def check_load_position(self, position: float) -> float:
+        """Validate a load position [m] for :meth:`set_load_position`; nothing changes.
+
+        Returns the position as :meth:`set_load_position` would use it.
+
+        Raises
+        ------
+        ModelError
+            If the position is outside the family's range.
+        SimulationError
+            If the simulator runs a fixed plant.
+        """
+        if self._family is None:
+            raise SimulationError("The simulator runs a fixed plant; load position is not live.")
+        return self._family.check_position(position)
 
     def stop_torque(self) -> None:
         """Hold a zero command from the current sample on (a drive's command-loss reaction).
