@@ -31,7 +31,7 @@ velocity_controller:
     lowpass:
       frequency: 4750.0              # [rad/s] omega_f, 2nd-order Butterworth; 0 = none
     stability:
-      model: ""                      # "" = no check | family | path of an NPZ plant file
+      model: family                  # family (ROM family) | path of an NPZ plant file | none = off (warned)
       margin: 0.0                    # required: every closed-loop pole |z| < 1 - margin
     watchdog:
       timeout: 0.1                   # [s] wall time without encoder samples -> zero torque; 0 = off
@@ -42,5 +42,6 @@ velocity_controller:
       profile: topic                 # topic (velocity_setpoint) | step (built-in test signal)
       step_time: 0.0                 # [s] step: samples stamped >= step_time get the amplitude
       amplitude: 0.0                 # [rad/s] step height
+      limit: 1256.6370614359173      # [rad/s] |set-point| bound: 12 000 rpm (Table 1); read-only
     state:
       publish_every: 1               # ~/state every N-th sample; 0 = off

@@ -100,11 +100,16 @@ simulator longer than the timeout trip it too; that is harmless (nothing is lost
 Parameters
 ----------
 Named like ros2_controllers' ``pid_controller`` where the meaning is the same. All live except
-``sample_rate``, ``timer_rate`` and ``stability.*``. Every change is validated by building the
-candidate :class:`~flexarm_ros.control.ControllerDesign` from the current values overlaid with
-the request (its validation message becomes the rejection reason) and, if a
-model is configured, by the closed-loop poles of the discrete loop on every model plant
-(unstable -> rejected with the pole radius and the plant). Accepted design changes are applied
+``sample_rate``, ``timer_rate``, ``reference.limit`` and ``stability.*``. Every change is
+validated by building the candidate :class:`~flexarm_ros.control.ControllerDesign` from the
+current values overlaid with the request (its validation message becomes the rejection reason)
+and by the closed-loop poles of the discrete loop on every model plant (unstable -> rejected
+with the pole radius and the plant). The model is on by default (``stability.model: family``,
+the analytical ROM family); ``none`` turns the check off, an explicit choice warned about in the
+log at start-up (an empty value is refused). ``reference.limit`` [rad/s] (default 12 000 rpm,
+the motor's maximum speed of Table 1) bounds the set-point: a ``velocity_setpoint`` beyond it is
+clamped to it (counted in ``clamped_setpoints``, throttled warning), a ``reference.amplitude``
+beyond it is rejected. Accepted design changes are applied
 with :meth:`~flexarm_ros.control.VelocityController.set_design` (bumpless), all parameters of
 one request together, i.e. P and I set atomically take effect on the same sample (the
 parameter services run in the node's executor, between two samples). Integers are accepted for
@@ -192,6 +197,8 @@ _OPTIONS = ("watchdog.timeout", "additive_input.timeout", "reference.profile",
             "reference.step_time", "reference.amplitude", "disturbance.profile",
             "disturbance.step_time", "disturbance.amplitude", "state.publish_every")
 _MAX_BUFFERED_OFFSETS = 10_000
+#: Default of ``reference.limit`` [rad/s]: the motor's maximum speed, 12 000 rpm (Table 1).
+VELOCITY_LIMIT = 12_000.0 * 2.0 * math.pi / 60.0
 
 
 def design_from_parameters(values: Mapping[str, Any], sample_rate: float) -> ControllerDesign:
@@ -245,6 +252,7 @@ class VelocityControllerNode(Node):
         super().__init__("velocity_controller", **kwargs)
         self._declare_parameters()
         self.sample_rate = float(self._param("sample_rate"))
+        self.setpoint_limit = float(self._param("reference.limit"))
         design = design_from_parameters(self._design_values(), self.sample_rate)
         self._models = self._load_models(design.dt)
         reason = self._stability_reason(design)
@@ -260,6 +268,11 @@ class VelocityControllerNode(Node):
         self._init_interfaces()
         mode = "event-driven" if self.event_driven else f"timer {self._param('timer_rate'):g} Hz"
         models = f"{len(self._models)} model plant(s)" if self._models else "no model"
+        if not self._models:
+            self.get_logger().warning(
+                "stability check OFF (stability.model: none): gain changes are checked for "
+                "valid values only, not against a model of the plant"
+            )
         self.get_logger().info(
             f"velocity_controller: {mode}, sample rate {self.sample_rate:g} Hz, "
             f"kp {design.kp!r}, ki {design.ki!r}, stability check against {models}"
@@ -270,6 +283,7 @@ class VelocityControllerNode(Node):
         self.samples = 0
         self.rejected_samples = 0
         self.rejected_setpoints = 0
+        self.clamped_setpoints = 0
         self.additive_misses = 0
         self.additive_stale = 0
         self.additive_unsynced = 0
@@ -368,10 +382,10 @@ class VelocityControllerNode(Node):
                 "Notch pole damping zeta_p > 0 (width 2 zeta_p omega_n).")
         declare(self, "lowpass.frequency", DEFAULT_LOWPASS_FREQUENCY,
                 "Butterworth low-pass frequency [rad/s], below 0.9 pi sample_rate; 0 = none.")
-        declare(self, "stability.model", "",
-                "Model for the stability check of gain changes: '' = none, 'family' = the "
-                "analytical ROM family (installed config/arm.yaml, model block of "
-                "config/plant_sim.yaml, every grid position), else an NPZ plant file.",
+        declare(self, "stability.model", "family",
+                "Model for the stability check of gain changes: 'family' = the analytical ROM "
+                "family (installed config/arm.yaml, model block of config/plant_sim.yaml, every "
+                "grid position), else an NPZ plant file; 'none' = no check (logged).",
                 read_only=True)
         declare(self, "stability.margin", 0.0,
                 "Required margin: every loop pole |z| < 1 - margin, in [0, 1).", read_only=True,
@@ -382,6 +396,10 @@ class VelocityControllerNode(Node):
                 "Apply the torque_offset stamped with each sample (true) or the latest (false).")
         declare(self, "additive_input.timeout", 0.1,
                 "Synchronous mode: wall time to wait for a sample's torque_offset [s], > 0.")
+        declare(self, "reference.limit", VELOCITY_LIMIT,
+                "Largest |set-point| [rad/s]: velocity_setpoint beyond is clamped (counted, "
+                "warned), a step amplitude beyond is rejected; default 12 000 rpm (Table 1).",
+                read_only=True, low=1e-9, high=1e9)
         declare(self, "reference.profile", "topic",
                 "Reference: 'topic' (velocity_setpoint) or 'step' (built-in test signal).")
         declare(self, "reference.step_time", 0.0,
@@ -419,8 +437,14 @@ class VelocityControllerNode(Node):
     def _load_models(self, dt: float) -> list[tuple[str, DiscretePlant]]:
         """Return the model plants of the stability check, discretised at the loop rate."""
         spec = str(self._param("stability.model"))
-        if not spec:
+        if spec == "none":
             return []
+        if not spec:
+            msg = (
+                "Parameter stability.model is empty: name the model of the gain check "
+                "('family' or an NPZ plant file), or turn the check off explicitly with 'none'."
+            )
+            raise ConfigError(msg)
         plants: list[tuple[str, Plant]] = []
         if spec == "family":
             plants = [
@@ -485,6 +509,11 @@ class VelocityControllerNode(Node):
                 f"Parameter disturbance.profile must be one of {DISTURBANCE_PROFILES!r}, "
                 f"got {value!r}."
             )
+        if name == "reference.amplitude" and abs(value) > self.setpoint_limit:
+            return (
+                f"Parameter reference.amplitude = {value!r} rad/s exceeds reference.limit = "
+                f"{self.setpoint_limit!r} rad/s."
+            )
         if name == "state.publish_every" and value < 0:
             return f"Parameter state.publish_every must be >= 0, got {value!r}."
         return None
@@ -538,6 +567,14 @@ class VelocityControllerNode(Node):
             self.rejected_setpoints += 1
             self.get_logger().warning(f"velocity_setpoint {value!r} is not finite: ignored")
             return
+        limit = self.setpoint_limit
+        if abs(value) > limit:
+            self.clamped_setpoints += 1
+            self.get_logger().warning(
+                f"velocity_setpoint {value!r} rad/s beyond reference.limit {limit!r} rad/s: "
+                "clamped", throttle_duration_sec=1.0,
+            )
+            value = math.copysign(limit, value)
         self._setpoint = value
 
     def _on_offset(self, msg: JointState) -> None:
@@ -773,6 +810,7 @@ class VelocityControllerNode(Node):
             "rejected_offsets": self.rejected_offsets,
             "rejected_samples": self.rejected_samples,
             "rejected_setpoints": self.rejected_setpoints,
+            "clamped_setpoints": self.clamped_setpoints,
             "kp": self.controller.design.kp,
             "ki": self.controller.design.ki,
         }

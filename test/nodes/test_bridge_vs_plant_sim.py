@@ -133,7 +133,8 @@ def _start_identification_nodes(procs: Processes, out_file: Path) -> None:
         "velocity_controller",
         *params(sample_rate=FS, gains__p=KP, gains__i=0.0, lowpass__frequency=2000.0,
                 reliable_sensors=True, additive_input__synchronous=True,
-                additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0),
+                additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0,
+                stability__model="none"),  # (another plant and rate than the ROM family's)
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
 
 
@@ -343,7 +344,8 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
         *params(sample_rate=FS, gains__p=STEP_KP, gains__i=STEP_KI, notch__frequency=0.0,
                 lowpass__frequency=0.0, reliable_sensors=True, watchdog__timeout=0.0,
                 reference__profile="step", reference__step_time=1e6,
-                reference__amplitude=STEP_AMPLITUDE),
+                reference__amplitude=STEP_AMPLITUDE,
+                stability__model="none"),  # (another plant and rate than the ROM family's)
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
     probe = Probe(f"bridge_step_probe_{plant}")
     try:
