@@ -18,6 +18,7 @@ velocity_controller:
     timer_rate: 0.0                  # [Hz] own update timer; 0 = event-driven on joint_states
     reliable_sensors: false          # joint_states reliable (true with a lock-step plant_sim)
     gains:                           # names as ros2_controllers' pid_controller
+      locked: false                  # true: design changes only with gains.unlock = gains.token (tuner)
       p: 0.15                        # kp [N m s/rad]
       i: 0.3                         # ki [N m/rad]
       u_clamp_max: 14.4              # [N m] drive peak torque (Table 1)

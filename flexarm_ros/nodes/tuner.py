@@ -389,6 +389,18 @@ class TunerNode(Node):
             raise _TuneError(msg, status="target_unavailable")
         return values
 
+    async def _gains_token(self, client: AsyncParameterClient, target: str) -> str:
+        """The target's ``gains.token`` ('' when it has none or does not answer)."""
+        try:
+            response = await self._await(client.get_parameters(["gains.token"]),
+                                         f"get_parameters on {target!r}")
+        except _TuneError:
+            return ""
+        values = list(response.values)
+        if len(values) != 1 or values[0].type != ParameterType.PARAMETER_STRING:
+            return ""
+        return str(values[0].string_value)
+
     # --------------------------------------------------------------- service
     async def _on_tune(self, _request: Trigger.Request, response: Trigger.Response
                        ) -> Trigger.Response:
@@ -479,6 +491,9 @@ class TunerNode(Node):
         kp, ki = result.kp, result.ki
         request = [Parameter("gains.p", Parameter.Type.DOUBLE, kp),
                    Parameter("gains.i", Parameter.Type.DOUBLE, ki)]
+        token = await self._gains_token(client, target)
+        if token:  # a locked controller (gains.locked) accepts a request carrying its token
+            request.append(Parameter("gains.unlock", Parameter.Type.STRING, token))
         gains = f"kp = {kp:.9g}, ki = {ki:.9g}"
         try:
             answer = await self._await(client.set_parameters_atomically(request),

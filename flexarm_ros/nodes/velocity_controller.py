@@ -109,7 +109,12 @@ the analytical ROM family); ``none`` turns the check off, an explicit choice war
 log at start-up (an empty value is refused). ``reference.limit`` [rad/s] (default 12 000 rpm,
 the motor's maximum speed of Table 1) bounds the set-point: a ``velocity_setpoint`` beyond it is
 clamped to it (counted in ``clamped_setpoints``, throttled warning), a ``reference.amplitude``
-beyond it is rejected. Accepted design changes are applied
+beyond it is rejected. ``gains.locked`` (read-only, default false) guards the design on a domain where
+any process may set parameters: when true, a request that changes any design parameter (gains,
+clamps, filters) is rejected unless the same atomic request sets ``gains.unlock`` to the
+controller's ``gains.token`` (drawn at start-up, or a shared secret given at launch), which the
+tuner reads and sends with its verified gains. Anyone who can read parameters can read the
+token too: it stops stray and unaware writers, not an attacker (see the README on SROS2). Accepted design changes are applied
 with :meth:`~flexarm_ros.control.VelocityController.set_design` (bumpless), all parameters of
 one request together, i.e. P and I set atomically take effect on the same sample (the
 parameter services run in the node's executor, between two samples). Integers are accepted for
@@ -121,8 +126,10 @@ See :meth:`VelocityControllerNode._declare_parameters` for the list.
 
 from __future__ import annotations
 
+import hmac
 import json
 import math
+import secrets
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -370,6 +377,15 @@ class VelocityControllerNode(Node):
                 "Upper clamp of the controller output [N m] (.inf = none).")
         declare(self, "gains.u_clamp_min", -math.inf,
                 "Lower clamp of the controller output [N m] (-.inf = none).")
+        declare(self, "gains.locked", False,
+                "True: every design change (gains, filters) is rejected unless the same atomic "
+                "request carries gains.unlock = gains.token (the tuner sends it).",
+                read_only=True)
+        declare(self, "gains.token", secrets.token_hex(16),
+                "Token of a locked controller (drawn at start-up unless given, e.g. a shared "
+                "secret); read by the tuner.", read_only=True)
+        declare(self, "gains.unlock", "",
+                "Carries gains.token in a design change of a locked controller.")
         declare(self, "gains.antiwindup_strategy", "none",
                 f"Anti-windup: one of {', '.join(ANTIWINDUP_STRATEGIES)}.")
         declare(self, "gains.tracking_time_constant", 0.0,
@@ -519,8 +535,12 @@ class VelocityControllerNode(Node):
         return None
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """Validate only: the candidate design and options; nothing changes here."""
+        """Validate only: the lock, the candidate design and options; nothing changes here."""
         request = {p.name: p.value for p in params}
+        reason = self._lock_reason(request)
+        if reason is not None:
+            self.get_logger().warning(reason, throttle_duration_sec=1.0)
+            return SetParametersResult(successful=False, reason=reason)
         for name, value in request.items():
             reason = self._option_reason(name, value)
             if reason is not None:
@@ -536,6 +556,20 @@ class VelocityControllerNode(Node):
         if reason is not None:
             return SetParametersResult(successful=False, reason=f"Rejected {asked}: {reason}")
         return SetParametersResult(successful=True)
+
+    def _lock_reason(self, request: Mapping[str, Any]) -> str | None:
+        """Why a request is refused by ``gains.locked`` (None if it may go on)."""
+        changes = sorted(name for name in request if name in DESIGN_PARAMETERS)
+        if not changes or not bool(self._param("gains.locked")):
+            return None
+        token = str(self._param("gains.token"))
+        if hmac.compare_digest(str(request.get("gains.unlock", "")), token):
+            return None
+        return (
+            f"Rejected {', '.join(changes)}: the design is locked (gains.locked: true); a change "
+            "must carry gains.unlock = the controller's gains.token in the same atomic request "
+            "(the tuner's verified request does)."
+        )
 
     def _post_set_parameters(self, params: list[Parameter]) -> None:
         """Apply the accepted request (all its parameters at once, before the next sample)."""

@@ -11,3 +11,11 @@ def reliable(depth: int = 10_000) -> Any:
 
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+def wait_started(probe: Any, node: str, timeout: float = 150.0) -> None:
+    """Wait until ``node`` publishes ``~/status`` (it is built: its parameter services are up).
+
+    Generous: on the shared 2-core machine a node's start-up has taken over a minute.
+    """
+    probe.wait_for_endpoints(publishers={f"/{node}/status": 1}, timeout=timeout)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from faultkit import reliable
+from faultkit import reliable, wait_started
 from nodeproc import Probe, Processes, node_command
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -25,8 +25,9 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _start(procs: Processes, node: str) -> None:
+def _start(procs: Processes, probe: Probe, node: str) -> None:
     procs.start(node_command(node, params_file=ROOT / "config" / f"{node}.yaml"), node)
+    wait_started(probe, node)
 
 
 def _assert_rejected_whole(probe: Probe, node: str, request: dict[str, Any], word: str) -> None:
@@ -54,7 +55,7 @@ CASES = [
 def test_a_mixed_valid_invalid_atomic_request_changes_nothing(
     procs: Processes, probe: Probe, node: str, request_: dict[str, Any], word: str
 ) -> None:
-    _start(procs, node)
+    _start(procs, probe, node)
     _assert_rejected_whole(probe, node, request_, word)
     # Each valid value alone is accepted (the request failed for its invalid part).
     first = next(iter(request_))
@@ -70,7 +71,7 @@ def test_plant_sim_runs_the_old_values_after_a_rejected_mixed_request(
 
     joints: list[tuple[float, Any]] = probe.record("/joint_states", JointState,
                                                   qos_profile_sensor_data)
-    _start(procs, "plant_sim")
+    _start(procs, probe, "plant_sim")
     _assert_rejected_whole(probe, "plant_sim", {"command_limit": 1.0, "load_position": 0.5},
                            "0.5 m")
     _assert_rejected_whole(probe, "plant_sim", {"load_position": 0.185, "command_limit": 0.0},
