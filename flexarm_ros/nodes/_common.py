@@ -30,6 +30,7 @@ __all__ = [
     "sensor_qos",
     "spin_events",
     "stamp_to_ns",
+    "warn_same_name",
 ]
 
 #: Joint name used in every JointState of the graph.
@@ -101,6 +102,26 @@ def declare(
             )
         ]
     return node.declare_parameter(name, default, desc).value
+
+
+def warn_same_name(node: Node, delay: float = 2.0) -> None:
+    """Once, ``delay`` s (wall time) after start-up, log a warning if another node with this
+    node's name and namespace is on the domain (its topics and parameter services would be
+    shared with it: samples mix, parameter requests reach either)."""
+    from rclpy.clock import Clock, ClockType  # noqa: PLC0415
+
+    def check() -> None:
+        timer.cancel()
+        name, ns = node.get_name(), node.get_namespace()
+        same = sum(1 for n, s in node.get_node_names_and_namespaces() if n == name and s == ns)
+        if same > 1:
+            fqn = node.get_fully_qualified_name()
+            node.get_logger().warning(
+                f"{same} nodes named {fqn} are on the domain: topics and parameter services "
+                "are shared with the other one(s); stop all but one"
+            )
+
+    timer = node.create_timer(delay, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def stamp_to_ns(stamp: Any) -> int:

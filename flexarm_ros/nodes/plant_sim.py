@@ -73,6 +73,7 @@ from flexarm_ros.nodes._common import (
     run_node,
     sensor_qos,
     stamp_to_ns,
+    warn_same_name,
 )
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
@@ -126,6 +127,7 @@ class PlantSimNode(Node):
         else:
             self._timer = self.create_timer(max(period, 1e-3), self._real_time_tick)
         self.create_timer(0.5, self._publish_status)
+        warn_same_name(self)
         self.get_logger().info(
             f"plant_sim: {self.timing_mode} at {self.sample_rate:g} Hz, "
             f"{self.sim.plant.n_states} states, load position {self.sim.load_position!r} m"
@@ -362,7 +364,14 @@ class PlantSimNode(Node):
         )
 
     def _publish_status(self) -> None:
+        sources = self.count_publishers("torque_cmd")
+        if sources > 1:  # two controllers: their commands mix
+            self.get_logger().warning(
+                f"{sources} publishers on torque_cmd: commands of a second source mix into "
+                "the loop", throttle_duration_sec=5.0,
+            )
         status = {
+            "torque_cmd_publishers": sources,
             "step": self.sim.step_index,
             "time": self.sim.time,
             "load_position": self.sim.load_position,

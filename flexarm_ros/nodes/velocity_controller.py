@@ -62,7 +62,8 @@ Topics (all relative, SI units)
     stamp = the last sample's, reference/feedback/error NaN, outputs 0, ``held`` 1).
 ``~/status`` (std_msgs/String, published at 2 Hz wall time): JSON counters (samples,
     watchdog trips, held flag, additive applied/misses/stale/unsynced/no-source, rejected
-    samples/set-points, ``duplicate_samples``, ``stamp_resets``).
+    samples/set-points, ``duplicate_samples``, ``stamp_resets``, ``joint_states_publishers``: more
+    than one is a second feedback source, warned about in the log).
 
 A ``joint_states`` sample with the stamp of the last one answered (a lock-step plant re-sends a
 sample whose command it did not get) is answered with the same command again, without a second
@@ -161,7 +162,15 @@ from flexarm_ros.control.velocity_controller import (
 )
 from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
 from flexarm_ros.model.plant import Plant, load_plant
-from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    MOTOR_JOINT,
+    command_qos,
+    declare,
+    run_node,
+    sensor_qos,
+    stamp_to_ns,
+    warn_same_name,
+)
 from flexarm_ros.sim.discrete import DiscretePlant
 
 if TYPE_CHECKING:
@@ -328,10 +337,12 @@ class VelocityControllerNode(Node):
         )
         self._pub_state = self.create_publisher(JointState, "~/state", state_qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
-        self.create_subscription(
+        joint_sub = self.create_subscription(
             JointState, "joint_states", self._on_joint_states,
             sensor_qos(bool(self._param("reliable_sensors"))),
         )
+        self._joint_topic = joint_sub.topic_name
+        warn_same_name(self)
         self.create_subscription(Float64, "velocity_setpoint", self._on_setpoint, command_qos())
         # Deep history: a synchronous source publishes values ahead of their samples (the
         # excitation's lead_samples, in a burst at its first sample); keep-last 10 would drop
@@ -830,7 +841,14 @@ class VelocityControllerNode(Node):
         )
 
     def _publish_status(self) -> None:
+        sources = self.count_publishers(self._joint_topic)
+        if sources > 1:  # two feedback sources: their samples mix into one loop
+            self.get_logger().warning(
+                f"{sources} publishers on {self._joint_topic}: a second feedback source mixes "
+                "its samples into the loop", throttle_duration_sec=5.0,
+            )
         status = {
+            "joint_states_publishers": sources,
             "samples": self.samples,
             "held": self._tripped,
             "watchdog_trips": self.watchdog_trips,
