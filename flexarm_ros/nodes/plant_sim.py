@@ -19,13 +19,19 @@ Topics (all relative, SI units)
     Simulated time, one message per sample (published right after the sample's ``joint_states``
     and ``accel``).
 ``~/status`` (std_msgs/String, published at 2 Hz): JSON with step, time, load position,
-    counters (rejected commands, lock-step timeouts, stale commands).
+    counters (rejected commands, lock-step timeouts, stale commands, command timeouts) and the
+    flag ``command_timed_out``.
 
 Timing modes (parameter ``timing_mode``, read-only)
 ---------------------------------------------------
 ``real_time``: a wall-clock timer (1 ms) steps the model through every sample that is due at
 ``sample_rate``, with the latest command held (samples are published in bursts; simulated time
 tracks wall time, ``real_time_overruns`` counts samples skipped when the process falls behind).
+Command watchdog (real time, like a drive's): when no *valid* command (finite, within
+``command_limit``) has arrived for ``command_timeout`` s of wall time since the last one (armed
+by the first valid command; 0 = off), the held command becomes zero torque from the next sample
+on, ``command_timed_out`` is set in ``~/status``, ``command_timeouts`` counted and a warning
+logged; the next valid command clears it. A rejected command does not count as a command.
 ``lock_step``: once ``torque_cmd`` has a publisher and ``joint_states`` a subscriber, sample k is
 published and step k+1 is computed only when the command stamped with sample k's time arrives
 (the graph can list a subscriber before DDS delivers to it: sample 0 goes out 0.1 s after both
@@ -34,7 +40,9 @@ should ignore a duplicate stamp);
 after ``lock_step.timeout`` seconds of wall time the held command is applied instead and
 ``lock_step_timeouts`` is incremented.
 
-Parameters: see :func:`PlantSimNode._declare_parameters`; ``load_position`` [m] is live.
+Parameters: see :func:`PlantSimNode._declare_parameters`; ``load_position`` [m] and
+``command_limit`` [N m] are live. A request is validated whole before anything changes (an
+atomic request with one invalid value changes nothing) and applied after it was accepted.
 """
 
 from __future__ import annotations
@@ -66,6 +74,7 @@ from flexarm_ros.nodes._common import (
     run_node,
     sensor_qos,
     stamp_to_ns,
+    warn_same_name,
 )
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
@@ -92,6 +101,10 @@ class PlantSimNode(Node):
         self.stale_commands = 0
         self.commands_received = 0
         self.overruns = 0
+        self.command_timeouts = 0
+        self.command_timeout = float(self._param("command_timeout"))
+        self._command_timed_out = False
+        self._last_command_wall: float | None = None  # wall time of the last valid command
         self._t0 = 0.0
         self._started = False
         self._waiting_since = 0.0
@@ -109,12 +122,14 @@ class PlantSimNode(Node):
         self._imu_msg.linear_acceleration_covariance = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
         self._clock_msg = Clock()
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
         period = 1.0 / self.sample_rate
         if self.lock_step:
             self._timer = self.create_timer(0.005, self._lock_step_poll)
         else:
             self._timer = self.create_timer(max(period, 1e-3), self._real_time_tick)
         self.create_timer(0.5, self._publish_status)
+        warn_same_name(self)
         self.get_logger().info(
             f"plant_sim: {self.timing_mode} at {self.sample_rate:g} Hz, "
             f"{self.sim.plant.n_states} states, load position {self.sim.load_position!r} m"
@@ -158,6 +173,9 @@ class PlantSimNode(Node):
         declare(self, "command_limit", 28.8,
                 "Commands above this magnitude are rejected and the last good one held [N m].",
                 low=0.0)
+        declare(self, "command_timeout", 0.05,
+                "Real time: no valid command for this long -> zero torque [s]; 0 = off "
+                "(lock-step: lock_step.timeout).", read_only=True, low=0.0, high=3600.0)
         declare(self, "realism.encoder_bits", 20, "Encoder bits per revolution (0 = off).",
                 read_only=True, low=0, high=40)
         declare(self, "realism.position_noise_std", 0.0, "Encoder noise [rad].", read_only=True, low=0.0)
@@ -215,20 +233,27 @@ class PlantSimNode(Node):
         )
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate the whole request; nothing changes here (see _post_set_parameters)."""
         for p in params:
             if p.name == "load_position":
                 try:
-                    self.sim.set_load_position(float(p.value))
+                    self.sim.check_load_position(float(p.value))
                 except FlexarmError as err:
                     return SetParametersResult(successful=False, reason=str(err))
+            elif p.name == "command_limit" and not float(p.value) > 0.0:
+                return SetParametersResult(
+                    successful=False, reason=f"command_limit must be > 0 N m, got {p.value!r}."
+                )
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply an accepted request (all of it, between two samples)."""
+        for p in params:
+            if p.name == "load_position":
+                self.sim.set_load_position(float(p.value))
                 self.get_logger().info(f"load position set to {p.value!r} m")
             elif p.name == "command_limit":
-                if not float(p.value) > 0.0:
-                    return SetParametersResult(
-                        successful=False, reason=f"command_limit must be > 0 N m, got {p.value!r}."
-                    )
                 self.sim.command_limit = float(p.value)
-        return SetParametersResult(successful=True)
 
     # -------------------------------------------------------------- stepping
     def _publish_sample(self) -> None:
@@ -266,7 +291,11 @@ class PlantSimNode(Node):
             return
         self.commands_received += 1
         if not self.lock_step:
-            self.sim.apply(float(msg.effort[0]))
+            if self.sim.apply(float(msg.effort[0])):
+                self._last_command_wall = time.monotonic()
+                if self._command_timed_out:
+                    self._command_timed_out = False
+                    self.get_logger().info("valid torque commands again: command timeout cleared")
             return
         if not self._started or stamp_to_ns(msg.header.stamp) != self._current_stamp_ns:
             self.stale_commands += 1
@@ -309,6 +338,7 @@ class PlantSimNode(Node):
             self._t0 = now
             self._publish_sample()
             return
+        self._check_command_timeout(now)
         due = int((now - self._t0) * self.sample_rate) - self.sim.step_index
         if due > 100:
             self.overruns += due - 100
@@ -318,8 +348,32 @@ class PlantSimNode(Node):
             self.sim.advance()
             self._publish_sample()
 
+    def _check_command_timeout(self, now: float) -> None:
+        """Real time: zero torque once no valid command came for ``command_timeout`` s."""
+        last = self._last_command_wall
+        if self._command_timed_out or last is None or self.command_timeout <= 0.0:
+            return
+        silent = now - last
+        if silent < self.command_timeout:
+            return
+        self._command_timed_out = True
+        self.command_timeouts += 1
+        self.sim.stop_torque()
+        self.get_logger().warning(
+            f"no valid torque command for {silent:.3f} s (command_timeout "
+            f"{self.command_timeout:g} s): zero torque applied",
+            throttle_duration_sec=1.0,
+        )
+
     def _publish_status(self) -> None:
+        sources = self.count_publishers("torque_cmd")
+        if sources > 1:  # two controllers: their commands mix
+            self.get_logger().warning(
+                f"{sources} publishers on torque_cmd: commands of a second source mix into "
+                "the loop", throttle_duration_sec=5.0,
+            )
         status = {
+            "torque_cmd_publishers": sources,
             "step": self.sim.step_index,
             "time": self.sim.time,
             "load_position": self.sim.load_position,
@@ -328,6 +382,8 @@ class PlantSimNode(Node):
             "stale_commands": self.stale_commands,
             "commands_received": self.commands_received,
             "real_time_overruns": self.overruns,
+            "command_timeouts": self.command_timeouts,
+            "command_timed_out": self._command_timed_out,
         }
         self._pub_status.publish(String(data=json.dumps(status)))
 

@@ -62,7 +62,8 @@ Topics (all relative, SI units)
     stamp = the last sample's, reference/feedback/error NaN, outputs 0, ``held`` 1).
 ``~/status`` (std_msgs/String, published at 2 Hz wall time): JSON counters (samples,
     watchdog trips, held flag, additive applied/misses/stale/unsynced/no-source, rejected
-    samples/set-points, ``duplicate_samples``, ``stamp_resets``).
+    samples/set-points, ``duplicate_samples``, ``stamp_resets``, ``joint_states_publishers``: more
+    than one is a second feedback source, warned about in the log).
 
 A ``joint_states`` sample with the stamp of the last one answered (a lock-step plant re-sends a
 sample whose command it did not get) is answered with the same command again, without a second
@@ -88,7 +89,9 @@ sec. 3.7-3.8; recorded in ``~/state`` as part of ``additive_torque``).
 
 Watchdog: when no encoder sample has arrived for ``watchdog.timeout`` s of wall time since the
 last sample was received or answered (armed by the first sample; 0 = off; not while a sample
-waits for its synchronous additive input, which has its own timeout), the controller is held
+waits for its synchronous additive input, which has its own timeout; a ``joint_states`` message
+without a finite velocity is rejected, counted in ``rejected_samples`` with a throttled warning,
+and is no sample for the watchdog: bad feedback is lost feedback), the controller is held
 (its state frozen, integrator included), zero torque is published (then again every check
 period ``timeout/10`` while tripped), and ``held`` = 1 is reported on ``~/state``, in
 ``~/status`` and in the log. The next sample releases it: the controller resumes from the
@@ -98,11 +101,21 @@ simulator longer than the timeout trip it too; that is harmless (nothing is lost
 Parameters
 ----------
 Named like ros2_controllers' ``pid_controller`` where the meaning is the same. All live except
-``sample_rate``, ``timer_rate`` and ``stability.*``. Every change is validated by building the
-candidate :class:`~flexarm_ros.control.ControllerDesign` from the current values overlaid with
-the request (its validation message becomes the rejection reason) and, if a
-model is configured, by the closed-loop poles of the discrete loop on every model plant
-(unstable -> rejected with the pole radius and the plant). Accepted design changes are applied
+``sample_rate``, ``timer_rate``, ``reference.limit`` and ``stability.*``. Every change is
+validated by building the candidate :class:`~flexarm_ros.control.ControllerDesign` from the
+current values overlaid with the request (its validation message becomes the rejection reason)
+and by the closed-loop poles of the discrete loop on every model plant (unstable -> rejected
+with the pole radius and the plant). The model is on by default (``stability.model: family``,
+the analytical ROM family); ``none`` turns the check off, an explicit choice warned about in the
+log at start-up (an empty value is refused). ``reference.limit`` [rad/s] (default 12 000 rpm,
+the motor's maximum speed of Table 1) bounds the set-point: a ``velocity_setpoint`` beyond it is
+clamped to it (counted in ``clamped_setpoints``, throttled warning), a ``reference.amplitude``
+beyond it is rejected. ``gains.locked`` (read-only, default false) guards the design on a domain where
+any process may set parameters: when true, a request that changes any design parameter (gains,
+clamps, filters) is rejected unless the same atomic request sets ``gains.unlock`` to the
+controller's ``gains.token`` (drawn at start-up, or a shared secret given at launch), which the
+tuner reads and sends with its verified gains. Anyone who can read parameters can read the
+token too: it stops stray and unaware writers, not an attacker (see the README on SROS2). Accepted design changes are applied
 with :meth:`~flexarm_ros.control.VelocityController.set_design` (bumpless), all parameters of
 one request together, i.e. P and I set atomically take effect on the same sample (the
 parameter services run in the node's executor, between two samples). Integers are accepted for
@@ -114,8 +127,10 @@ See :meth:`VelocityControllerNode._declare_parameters` for the list.
 
 from __future__ import annotations
 
+import hmac
 import json
 import math
+import secrets
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -147,7 +162,15 @@ from flexarm_ros.control.velocity_controller import (
 )
 from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
 from flexarm_ros.model.plant import Plant, load_plant
-from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    MOTOR_JOINT,
+    command_qos,
+    declare,
+    run_node,
+    sensor_qos,
+    stamp_to_ns,
+    warn_same_name,
+)
 from flexarm_ros.sim.discrete import DiscretePlant
 
 if TYPE_CHECKING:
@@ -190,6 +213,8 @@ _OPTIONS = ("watchdog.timeout", "additive_input.timeout", "reference.profile",
             "reference.step_time", "reference.amplitude", "disturbance.profile",
             "disturbance.step_time", "disturbance.amplitude", "state.publish_every")
 _MAX_BUFFERED_OFFSETS = 10_000
+#: Default of ``reference.limit`` [rad/s]: the motor's maximum speed, 12 000 rpm (Table 1).
+VELOCITY_LIMIT = 12_000.0 * 2.0 * math.pi / 60.0
 
 
 def design_from_parameters(values: Mapping[str, Any], sample_rate: float) -> ControllerDesign:
@@ -243,6 +268,7 @@ class VelocityControllerNode(Node):
         super().__init__("velocity_controller", **kwargs)
         self._declare_parameters()
         self.sample_rate = float(self._param("sample_rate"))
+        self.setpoint_limit = float(self._param("reference.limit"))
         design = design_from_parameters(self._design_values(), self.sample_rate)
         self._models = self._load_models(design.dt)
         reason = self._stability_reason(design)
@@ -258,6 +284,11 @@ class VelocityControllerNode(Node):
         self._init_interfaces()
         mode = "event-driven" if self.event_driven else f"timer {self._param('timer_rate'):g} Hz"
         models = f"{len(self._models)} model plant(s)" if self._models else "no model"
+        if not self._models:
+            self.get_logger().warning(
+                "stability check OFF (stability.model: none): gain changes are checked for "
+                "valid values only, not against a model of the plant"
+            )
         self.get_logger().info(
             f"velocity_controller: {mode}, sample rate {self.sample_rate:g} Hz, "
             f"kp {design.kp!r}, ki {design.ki!r}, stability check against {models}"
@@ -268,6 +299,7 @@ class VelocityControllerNode(Node):
         self.samples = 0
         self.rejected_samples = 0
         self.rejected_setpoints = 0
+        self.clamped_setpoints = 0
         self.additive_misses = 0
         self.additive_stale = 0
         self.additive_unsynced = 0
@@ -305,10 +337,12 @@ class VelocityControllerNode(Node):
         )
         self._pub_state = self.create_publisher(JointState, "~/state", state_qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
-        self.create_subscription(
+        joint_sub = self.create_subscription(
             JointState, "joint_states", self._on_joint_states,
             sensor_qos(bool(self._param("reliable_sensors"))),
         )
+        self._joint_topic = joint_sub.topic_name
+        warn_same_name(self)
         self.create_subscription(Float64, "velocity_setpoint", self._on_setpoint, command_qos())
         # Deep history: a synchronous source publishes values ahead of their samples (the
         # excitation's lead_samples, in a burst at its first sample); keep-last 10 would drop
@@ -354,6 +388,15 @@ class VelocityControllerNode(Node):
                 "Upper clamp of the controller output [N m] (.inf = none).")
         declare(self, "gains.u_clamp_min", -math.inf,
                 "Lower clamp of the controller output [N m] (-.inf = none).")
+        declare(self, "gains.locked", False,
+                "True: every design change (gains, filters) is rejected unless the same atomic "
+                "request carries gains.unlock = gains.token (the tuner sends it).",
+                read_only=True)
+        declare(self, "gains.token", secrets.token_hex(16),
+                "Token of a locked controller (drawn at start-up unless given, e.g. a shared "
+                "secret); read by the tuner.", read_only=True)
+        declare(self, "gains.unlock", "",
+                "Carries gains.token in a design change of a locked controller.")
         declare(self, "gains.antiwindup_strategy", "none",
                 f"Anti-windup: one of {', '.join(ANTIWINDUP_STRATEGIES)}.")
         declare(self, "gains.tracking_time_constant", 0.0,
@@ -366,10 +409,10 @@ class VelocityControllerNode(Node):
                 "Notch pole damping zeta_p > 0 (width 2 zeta_p omega_n).")
         declare(self, "lowpass.frequency", DEFAULT_LOWPASS_FREQUENCY,
                 "Butterworth low-pass frequency [rad/s], below 0.9 pi sample_rate; 0 = none.")
-        declare(self, "stability.model", "",
-                "Model for the stability check of gain changes: '' = none, 'family' = the "
-                "analytical ROM family (installed config/arm.yaml, model block of "
-                "config/plant_sim.yaml, every grid position), else an NPZ plant file.",
+        declare(self, "stability.model", "family",
+                "Model for the stability check of gain changes: 'family' = the analytical ROM "
+                "family (installed config/arm.yaml, model block of config/plant_sim.yaml, every "
+                "grid position), else an NPZ plant file; 'none' = no check (logged).",
                 read_only=True)
         declare(self, "stability.margin", 0.0,
                 "Required margin: every loop pole |z| < 1 - margin, in [0, 1).", read_only=True,
@@ -380,6 +423,10 @@ class VelocityControllerNode(Node):
                 "Apply the torque_offset stamped with each sample (true) or the latest (false).")
         declare(self, "additive_input.timeout", 0.1,
                 "Synchronous mode: wall time to wait for a sample's torque_offset [s], > 0.")
+        declare(self, "reference.limit", VELOCITY_LIMIT,
+                "Largest |set-point| [rad/s]: velocity_setpoint beyond is clamped (counted, "
+                "warned), a step amplitude beyond is rejected; default 12 000 rpm (Table 1).",
+                read_only=True, low=1e-9, high=1e9)
         declare(self, "reference.profile", "topic",
                 "Reference: 'topic' (velocity_setpoint) or 'step' (built-in test signal).")
         declare(self, "reference.step_time", 0.0,
@@ -417,8 +464,14 @@ class VelocityControllerNode(Node):
     def _load_models(self, dt: float) -> list[tuple[str, DiscretePlant]]:
         """Return the model plants of the stability check, discretised at the loop rate."""
         spec = str(self._param("stability.model"))
-        if not spec:
+        if spec == "none":
             return []
+        if not spec:
+            msg = (
+                "Parameter stability.model is empty: name the model of the gain check "
+                "('family' or an NPZ plant file), or turn the check off explicitly with 'none'."
+            )
+            raise ConfigError(msg)
         plants: list[tuple[str, Plant]] = []
         if spec == "family":
             plants = [
@@ -483,13 +536,22 @@ class VelocityControllerNode(Node):
                 f"Parameter disturbance.profile must be one of {DISTURBANCE_PROFILES!r}, "
                 f"got {value!r}."
             )
+        if name == "reference.amplitude" and abs(value) > self.setpoint_limit:
+            return (
+                f"Parameter reference.amplitude = {value!r} rad/s exceeds reference.limit = "
+                f"{self.setpoint_limit!r} rad/s."
+            )
         if name == "state.publish_every" and value < 0:
             return f"Parameter state.publish_every must be >= 0, got {value!r}."
         return None
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """Validate only: the candidate design and options; nothing changes here."""
+        """Validate only: the lock, the candidate design and options; nothing changes here."""
         request = {p.name: p.value for p in params}
+        reason = self._lock_reason(request)
+        if reason is not None:
+            self.get_logger().warning(reason, throttle_duration_sec=1.0)
+            return SetParametersResult(successful=False, reason=reason)
         for name, value in request.items():
             reason = self._option_reason(name, value)
             if reason is not None:
@@ -505,6 +567,20 @@ class VelocityControllerNode(Node):
         if reason is not None:
             return SetParametersResult(successful=False, reason=f"Rejected {asked}: {reason}")
         return SetParametersResult(successful=True)
+
+    def _lock_reason(self, request: Mapping[str, Any]) -> str | None:
+        """Why a request is refused by ``gains.locked`` (None if it may go on)."""
+        changes = sorted(name for name in request if name in DESIGN_PARAMETERS)
+        if not changes or not bool(self._param("gains.locked")):
+            return None
+        token = str(self._param("gains.token"))
+        if hmac.compare_digest(str(request.get("gains.unlock", "")), token):
+            return None
+        return (
+            f"Rejected {', '.join(changes)}: the design is locked (gains.locked: true); a change "
+            "must carry gains.unlock = the controller's gains.token in the same atomic request "
+            "(the tuner's verified request does)."
+        )
 
     def _post_set_parameters(self, params: list[Parameter]) -> None:
         """Apply the accepted request (all its parameters at once, before the next sample)."""
@@ -536,6 +612,14 @@ class VelocityControllerNode(Node):
             self.rejected_setpoints += 1
             self.get_logger().warning(f"velocity_setpoint {value!r} is not finite: ignored")
             return
+        limit = self.setpoint_limit
+        if abs(value) > limit:
+            self.clamped_setpoints += 1
+            self.get_logger().warning(
+                f"velocity_setpoint {value!r} rad/s beyond reference.limit {limit!r} rad/s: "
+                "clamped", throttle_duration_sec=1.0,
+            )
+            value = math.copysign(limit, value)
         self._setpoint = value
 
     def _on_offset(self, msg: JointState) -> None:
@@ -562,8 +646,15 @@ class VelocityControllerNode(Node):
             self._complete(pending[0], ns, pending[2], self._offsets.pop(ns))
 
     def _on_joint_states(self, msg: JointState) -> None:
-        if not msg.velocity:
+        if not msg.velocity or not math.isfinite(msg.velocity[0]):
+            # A rejected sample is no sample: it neither refreshes nor releases the watchdog,
+            # so a stream of bad feedback ends in zero torque within watchdog.timeout.
             self.rejected_samples += 1
+            self.get_logger().warning(
+                f"joint_states without a finite velocity[0] ({list(msg.velocity)[:1]!r}): "
+                "sample rejected, counted as no sample by the watchdog",
+                throttle_duration_sec=1.0,
+            )
             return
         self._last_sample_wall = time.monotonic()
         if self._tripped:
@@ -750,7 +841,14 @@ class VelocityControllerNode(Node):
         )
 
     def _publish_status(self) -> None:
+        sources = self.count_publishers(self._joint_topic)
+        if sources > 1:  # two feedback sources: their samples mix into one loop
+            self.get_logger().warning(
+                f"{sources} publishers on {self._joint_topic}: a second feedback source mixes "
+                "its samples into the loop", throttle_duration_sec=5.0,
+            )
         status = {
+            "joint_states_publishers": sources,
             "samples": self.samples,
             "held": self._tripped,
             "watchdog_trips": self.watchdog_trips,
@@ -764,6 +862,7 @@ class VelocityControllerNode(Node):
             "rejected_offsets": self.rejected_offsets,
             "rejected_samples": self.rejected_samples,
             "rejected_setpoints": self.rejected_setpoints,
+            "clamped_setpoints": self.clamped_setpoints,
             "kp": self.controller.design.kp,
             "ki": self.controller.design.ki,
         }
