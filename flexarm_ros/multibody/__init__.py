@@ -1,0 +1,48 @@
+"""Independent multibody model of the bench arm on Exudyn (no ROS, no :mod:`flexarm_ros.model`).
+
+Public API
+----------
+MultibodyPlant
+    The stage as a flexible multibody system stepped per sample (the per-sample interface of
+    ``flexarm_ros.sim.PlantSimulator``) or in batch.
+PlantReading
+    One sample of the sensors.
+BenchArmParameters, StageParameters, DriveParameters, IntegratorSettings
+    Its parameters; :func:`load_bench_arm` reads them from ``config/bench_arm.yaml``.
+substeps_for, period_error
+    The time-step rule of the integrator.
+ancf_shape_functions
+    Shape functions of the ANCF cable element (for payload and sensor placement).
+"""
+
+from __future__ import annotations
+
+from flexarm_ros.multibody.parameters import (
+    BenchArmParameters,
+    DriveParameters,
+    IntegratorSettings,
+    StageParameters,
+    load_bench_arm,
+    period_error,
+    substeps_for,
+)
+from flexarm_ros.multibody.plant import (
+    EXUDYN_MODULE,
+    MultibodyPlant,
+    PlantReading,
+    ancf_shape_functions,
+)
+
+__all__ = [
+    "EXUDYN_MODULE",
+    "BenchArmParameters",
+    "DriveParameters",
+    "IntegratorSettings",
+    "MultibodyPlant",
+    "PlantReading",
+    "StageParameters",
+    "ancf_shape_functions",
+    "load_bench_arm",
+    "period_error",
+    "substeps_for",
+]
