@@ -18,6 +18,8 @@ ancf_shape_functions
 from __future__ import annotations
 
 from flexarm_ros.multibody.parameters import (
+    BENCH_ARM_FILE,
+    GRAVITY_ACCEL_RANGE_50G,
     BenchArmParameters,
     DriveParameters,
     IntegratorSettings,
@@ -34,7 +36,9 @@ from flexarm_ros.multibody.plant import (
 )
 
 __all__ = [
+    "BENCH_ARM_FILE",
     "EXUDYN_MODULE",
+    "GRAVITY_ACCEL_RANGE_50G",
     "BenchArmParameters",
     "DriveParameters",
     "IntegratorSettings",

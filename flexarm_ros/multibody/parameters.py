@@ -23,6 +23,8 @@ import yaml
 from flexarm_ros.errors import ConfigError
 
 __all__ = [
+    "BENCH_ARM_FILE",
+    "GRAVITY_ACCEL_RANGE_50G",
     "BenchArmParameters",
     "DriveParameters",
     "IntegratorSettings",
@@ -34,6 +36,10 @@ __all__ = [
 
 #: Standard gravity [m/s^2], for accelerometer ranges given in g.
 STANDARD_GRAVITY = 9.80665
+#: Full scale of the paper's +-50 g accelerometer [m/s^2].
+GRAVITY_ACCEL_RANGE_50G = 50.0 * STANDARD_GRAVITY
+#: Name of the bench-arm parameter file in the package's config directory.
+BENCH_ARM_FILE = "bench_arm.yaml"
 
 
 def _number(name: str, value: Any) -> float:
@@ -361,8 +367,11 @@ class IntegratorSettings:
     newton_relative_tolerance : float
         Newton relative tolerance.
     jacobian_update_per_step : bool
-        True: modified Newton forms a fresh Jacobian in every step (slower, but the iterates do not
-        depend on the step history); False: Jacobian kept while Newton contracts.
+        True (default): a fresh Jacobian in every step (about 1.1 Newton iterations per step); the
+        iterates then do not depend on where a solver call started, so the stepwise and the batch
+        run are bitwise equal. False: modified Newton keeps the Jacobian while it contracts (about
+        2 iterations per step, a Jacobian per ``SolveSteps`` call); stepwise and batch then differ
+        at the Newton tolerance (1e-7 relative in the motor angle, 3e-6 in the acceleration).
     """
 
     sample_time: float = 2e-4
@@ -372,7 +381,7 @@ class IntegratorSettings:
     spectral_radius: float = 0.9
     newton_absolute_tolerance: float = 1e-6
     newton_relative_tolerance: float = 1e-10
-    jacobian_update_per_step: bool = False
+    jacobian_update_per_step: bool = True
 
     def __post_init__(self) -> None:
         _positive("sample_time", self.sample_time)

@@ -361,7 +361,7 @@ class MultibodyPlant:
         settings.parallel.numberOfThreads = 1
         self.settings = settings
         self._batch_torque: FloatArray | None = None
-        mbs.SetPreStepUserFunction(self._pre_step)
+        self._pre_step_set = False
         self.solver = exu.MainSolverImplicitSecondOrder()
         if not self.solver.InitializeSolver(mbs, settings):
             msg = f"Exudyn could not initialise the solver: {self.solver.GetErrorString()}"
@@ -408,19 +408,27 @@ class MultibodyPlant:
         if self._load_stator is not None:
             self.mbs.SetLoadParameter(self._load_stator, "load", -torque)
 
+    def _use_pre_step(self, on: bool) -> None:
+        """Install or remove the pre-step function (a Python call per step costs time)."""
+        if on != self._pre_step_set:
+            self.mbs.SetPreStepUserFunction(self._pre_step if on else 0)
+            self._pre_step_set = on
+
     def _pre_step(self, mbs: Any, t: float) -> bool:
         """Called by Exudyn before each step with the step's END time ``t``."""
         if self._batch_torque is not None:
             k = int(math.floor((t - 0.5 * self.parameters.integrator.step_size) / self.sample_time))
             k -= self._batch_start
-            if k != self._batch_sample:
+            new_sample = k != self._batch_sample
+            if new_sample:
                 self._batch_sample = k
                 self._record(k)
+            if not (new_sample or self._dynamic_loads):
+                return True  # the held torque is already set
             drive = float(self._batch_torque[min(max(k, 0), self._batch_torque.size - 1)])
         else:
             drive = self.applied_torque
-        if self._dynamic_loads or self._batch_torque is not None:
-            self._set_loads(self._motor_load(drive))
+        self._set_loads(self._motor_load(drive))
         return True
 
     # ------------------------------------------------------------------ state
@@ -537,7 +545,10 @@ class MultibodyPlant:
             return
         torque = self._drive.next_torque(self.held_command)
         self.applied_torque = torque
-        if not self._dynamic_loads:
+        if self._dynamic_loads:
+            self._use_pre_step(True)
+        else:
+            self._use_pre_step(False)
             self._set_loads(torque)
         ok = self._solve(self.step_index, self.step_index + 1)
         self.step_index += 1
@@ -643,6 +654,7 @@ class MultibodyPlant:
         self._batch_start = start
         self._batch_sample = -1
         if self.state != FAILED and u.size:
+            self._use_pre_step(True)
             ok = self._solve(start, start + u.size)
             if ok:
                 self._snapshot()
