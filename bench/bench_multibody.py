@@ -9,8 +9,9 @@ For 4, 8 and 12 ANCF elements: samples per second of the stepwise co-simulation
 (``measure(); apply(u); advance()`` per 200 us sample, what plant_sim would do) and of the batch
 mode (``simulate``: one solver call, torque from a buffer), with the sub-steps that keep the
 generalized-alpha period error below 0.1 % up to 5000 rad/s (10 steps of 20 us), for both Newton
-strategies: a fresh Jacobian per step (the default; stepwise == batch bitwise) and modified Newton
-with the Jacobian kept while it contracts. The baseline measured in the same run is the ROM
+strategies: modified Newton with one Jacobian per sample, kept while Newton contracts (the
+default), and a fresh Jacobian in every step. The last column is the largest difference between
+the stepwise and the batch readings relative to each signal's range (0: bitwise equal). The baseline measured in the same run is the ROM
 simulator (``flexarm_ros.sim.PlantSimulator`` on the config/arm.yaml family, 26 states) stepping
 the same torque sequence.
 
@@ -131,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     print("-" * len(header))
     target_rate = None
     for n in elements:
-        for per_step in (True, False):
+        for per_step in (False, True):
             step, batch, diff, st, _ = _multibody_rates(n, args.samples, args.repeats, per_step)
-            label = "Jacobian per step" if per_step else "modified (kept)"
+            label = "Jacobian per step" if per_step else "Jacobian per sample"
             jac = st["jacobian_updates"] / max(st["step"], 1)
             its = st["newton_steps"] / max(st["step"] * st["steps_per_sample"], 1)
             print(f"{n:>8}  {label:<18} {step:>11,.0f} {1e6 / step:>10.0f} {batch:>9,.0f} "

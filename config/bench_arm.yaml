@@ -61,4 +61,4 @@
         spectral_radius: 0.9
         newton_absolute_tolerance: 1.0e-6
         newton_relative_tolerance: 1.0e-10
-        jacobian_update_per_step: true
+        jacobian_update_per_step: false   # one Jacobian per sample (modified Newton)

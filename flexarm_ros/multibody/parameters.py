@@ -367,11 +367,11 @@ class IntegratorSettings:
     newton_relative_tolerance : float
         Newton relative tolerance.
     jacobian_update_per_step : bool
-        True (default): a fresh Jacobian in every step (about 1.1 Newton iterations per step); the
-        iterates then do not depend on where a solver call started, so the stepwise and the batch
-        run are bitwise equal. False: modified Newton keeps the Jacobian while it contracts (about
-        2 iterations per step, a Jacobian per ``SolveSteps`` call); stepwise and batch then differ
-        at the Newton tolerance (1e-7 relative in the motor angle, 3e-6 in the acceleration).
+        False (default): modified Newton forms one Jacobian per sample and keeps it while Newton
+        contracts (about 1.9 iterations per step); True: a fresh Jacobian in every step (about
+        1.0 iteration per step, 2-3x slower here). Either way the stepwise and the batch run are
+        bitwise equal: a ``SolveSteps`` call always starts with a fresh Jacobian, and the batch
+        mode requests one at the first step of each sample too.
     """
 
     sample_time: float = 2e-4
@@ -381,7 +381,7 @@ class IntegratorSettings:
     spectral_radius: float = 0.9
     newton_absolute_tolerance: float = 1e-6
     newton_relative_tolerance: float = 1e-10
-    jacobian_update_per_step: bool = True
+    jacobian_update_per_step: bool = False
 
     def __post_init__(self) -> None:
         _positive("sample_time", self.sample_time)

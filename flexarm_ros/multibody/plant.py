@@ -35,11 +35,27 @@ axialDamping damp the curvature and axial-strain rates), so it vanishes for rigi
 
 Time stepping: generalized-alpha (spectral radius 0.9) with modified Newton, ``m`` steps per sample
 where ``(omega_max h)^2/12 <= 0.1 %`` (see :func:`~flexarm_ros.multibody.parameters.substeps_for`:
-10 steps of 20 us for omega_max = 5000 rad/s at 5 kHz). Stepwise co-simulation
-(:meth:`MultibodyPlant.advance`) initialises the solver once and per sample sets the torque, both
-end times (the settings' and the solver's own) and calls ``SolveSteps``; the batch mode
-(:meth:`MultibodyPlant.simulate`) runs one ``SolveSteps`` over the whole sequence with the torque
-taken from a buffer in a pre-step function.
+10 steps of 20 us for omega_max = 5000 rad/s at 5 kHz; 5 steps would give 0.33 % there and meet
+0.1 % only up to 2740 rad/s). Stepwise co-simulation (:meth:`MultibodyPlant.advance`) initialises
+the solver once and per sample sets the torque, the start and end times (the settings' and the
+solver's own: ``SolveSteps`` counts its steps from the start time) and calls ``SolveSteps``; the
+batch mode (:meth:`MultibodyPlant.simulate`) runs one ``SolveSteps`` over the whole sequence with
+the torque taken from a buffer in a pre-step function (called with the END time of the step about
+to be computed). Each ``SolveSteps`` call starts with a fresh Jacobian; the batch mode requests one
+at the first step of every sample as well, so both modes iterate identically and their readings
+are bitwise equal (same module, one thread). The Newton absolute tolerance is 1e-6: Exudyn's
+default 1e-10 cannot be reached in the stiff axial direction and Newton stalls.
+
+A torque change at a sample boundary is a load discontinuity: generalized-alpha would start the
+step from the acceleration of the old load, which acts like a delay of about h/2 = 10 us of the
+change (3 % of the rotor velocity after a 0.5 N m step). The torque acts on the rotor, a free 1D
+coordinate with a diagonal mass (and its reaction on the stator, likewise), so the start-of-step
+acceleration is moved to the new load exactly (``da = d tau / J_m``) whenever the torque changes.
+Against the exact ZOH solution of the damped linear FE model (beta = 2.8e-5 s, 4 elements, torque
+pulses) the readings then differ by 0.08 % (angle) and 0.27 % (velocity) of their range, instead
+of 0.8 % and 2.3 % without the correction. With a rigid coupling the torque acts on the pinned
+hub, which is constrained; there the h/2 lag remains (the angular momentum is off by 0.5 h d tau
+during that one step and exact again afterwards, to rounding).
 
 Sample timing is that of :class:`flexarm_ros.sim.PlantSimulator`: at step k the plant *measures*
 ``y[k]`` (state at t = kT), then a command ``u[k]`` is *applied* and the state *advances* to
@@ -333,6 +349,12 @@ class MultibodyPlant:
         self._i_stator = mbs.GetNodeODE2Index(stator_node) if stator_node is not None else None
         self._nodes = nodes
         self.sc, self.mbs = sc, mbs
+        self._load_value = 0.0
+        self._jump_gains: list[tuple[int, float]] = []
+        if not stage.rigid_coupling:  # the rotor is a free 1D coordinate (the hub is not)
+            self._jump_gains.append((self._i_rotor, 1.0 / stage.rotor_inertia))
+            if self._i_stator is not None:
+                self._jump_gains.append((self._i_stator, -1.0 / stage.base_inertia))
 
         if initial is not None:
             q, v = initial
@@ -403,10 +425,25 @@ class MultibodyPlant:
                 torque -= d.friction_torque(rate)
         return torque
 
-    def _set_loads(self, torque: float) -> None:
+    def _set_loads(self, torque: float, *, jump: bool = False) -> None:
+        """Set the motor torque on the rotor (and its reaction on the stator).
+
+        With ``jump`` the start-of-step accelerations of the loaded free coordinates are moved to
+        the new load (``da = d tau / J`` on the rotor, ``-d tau / J_b`` on the stator: both are
+        unconstrained 1D coordinates with a diagonal mass), so that generalized-alpha does not
+        start the step from the old load's acceleration (which delays a torque step by ~h/2).
+        """
+        change = torque - self._load_value
         self.mbs.SetLoadParameter(self._load_rotor, "load", torque)
         if self._load_stator is not None:
             self.mbs.SetLoadParameter(self._load_stator, "load", -torque)
+        self._load_value = torque
+        if jump and change and self._jump_gains:
+            sd = self.mbs.systemData
+            acc = np.asarray(sd.GetODE2Coordinates_tt())
+            for index, gain in self._jump_gains:
+                acc[index] += gain * change
+            sd.SetODE2Coordinates_tt(acc)
 
     def _use_pre_step(self, on: bool) -> None:
         """Install or remove the pre-step function (a Python call per step costs time)."""
@@ -423,12 +460,18 @@ class MultibodyPlant:
             if new_sample:
                 self._batch_sample = k
                 self._record(k)
+                # as at the start of each stepwise SolveSteps call: a fresh Jacobian per sample,
+                # so that batch and stepwise iterate identically
+                self.solver.conv.jacobianUpdateRequested = True
             if not (new_sample or self._dynamic_loads):
                 return True  # the held torque is already set
             drive = float(self._batch_torque[min(max(k, 0), self._batch_torque.size - 1)])
+            jump = new_sample
         else:
             drive = self.applied_torque
-        self._set_loads(self._motor_load(drive))
+            jump = self._first_step
+            self._first_step = False
+        self._set_loads(self._motor_load(drive), jump=jump)
         return True
 
     # ------------------------------------------------------------------ state
@@ -549,7 +592,8 @@ class MultibodyPlant:
             self._use_pre_step(True)
         else:
             self._use_pre_step(False)
-            self._set_loads(torque)
+            self._set_loads(torque, jump=True)
+        self._first_step = True
         ok = self._solve(self.step_index, self.step_index + 1)
         self.step_index += 1
         if ok:
@@ -614,7 +658,7 @@ class MultibodyPlant:
         self.load_position = value
         self._start_step = self.step_index
         self._build(initial=(self._q.copy(), self._v.copy()))
-        self._set_loads(self.applied_torque)
+        self._set_loads(self.applied_torque, jump=True)
         self._snapshot()
 
     # ------------------------------------------------------------------ batch

@@ -233,3 +233,27 @@ def test_rejected_commands_are_counted_and_the_last_good_one_held() -> None:
     assert not plant.apply(math.nan) and not plant.apply(11.0)
     assert plant.rejected_commands == 2 and plant.held_command == 1.0
     assert plant.validate_command(math.inf) is not None
+
+
+def test_small_amplitude_response_equals_the_exact_zoh_of_the_damped_fe_model() -> None:
+    import scipy.signal
+
+    from flexarm_ros.model.arm import ArmParameters
+    from flexarm_ros.model.beam import assemble_beam
+
+    beta = 2.8e-5
+    stage = StageParameters(elements=4, stiffness_damping=beta)
+    u = np.concatenate([np.full(10, 0.5), np.zeros(90), np.full(10, -0.3), np.zeros(190)])
+    fe = assemble_beam(ArmParameters(elements=4, rotor_inertia=1.5e-4, coupling_stiffness=982.5))
+    d = fe.n_dof
+    minv = np.linalg.inv(fe.mass)
+    a = np.block([[np.zeros((d, d)), np.eye(d)],
+                  [-minv @ fe.stiffness, -beta * minv @ fe.stiffness]])  # C = beta K
+    b = np.r_[np.zeros(d), minv @ fe.input][:, None]
+    c = np.zeros((2, 2 * d))
+    c[0, 0] = c[1, d] = 1.0  # rotor angle and velocity
+    discrete = scipy.signal.cont2discrete((a, b, c, np.zeros((2, 1))), 2e-4)
+    _, reference, _ = scipy.signal.dlsim(discrete[:4] + (2e-4,), u)
+    readings = MultibodyPlant(BenchArmParameters(stage=stage)).simulate(u)[:, :2]
+    error = np.max(np.abs(readings - reference), axis=0) / np.max(np.abs(reference), axis=0)
+    assert error[0] < 2e-3 and error[1] < 5e-3, error  # 0.08 % and 0.27 % measured
