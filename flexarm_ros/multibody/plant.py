@@ -21,6 +21,13 @@ An independent reference of the design model: nothing here comes from :mod:`flex
 - **base/stator**: the reaction path of the motor torque, a ``Node1D`` + ``ObjectRotationalMass1D``
   (J_b) on a torsional spring-damper to the ground (the base-frame mode near 1 kHz of sec. 3.2);
   the encoder measures the rotor angle relative to it and the bearing friction acts between them;
+- **friction and ripple** (switchable): bearing friction between rotor and stator, Stribeck curve
+  with a tanh-regularised sign (smooth), and torque ripple/cogging ``A sin(p phi + phase)`` of the
+  rotor angle; both are evaluated from the state at the start of every integrator step (a
+  pre-step function), i.e. explicitly over h = 20 us, so the friction slope is checked against
+  the rotor inertia at construction;
+- **drive** (switchable): delay line, saturation, 2nd-order current loop (exact over each sample;
+  the torque held over the sample is the loop output's mean over it);
 - **accelerometer** at r_s: the acceleration of the arm point, projected on the normal of the
   current arm slope there (the tangential acceleration in the rotating arm frame).
 
@@ -216,7 +223,7 @@ class MultibodyPlant:
     ------
     ConfigError
         If the parameters are inconsistent (e.g. a friction regularisation too sharp for the
-        sample time, or the payload inside the clamp).
+        integrator step).
     SimulationError
         If Exudyn cannot initialise the solver, or the fast module is loaded.
     """
