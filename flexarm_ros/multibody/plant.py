@@ -601,10 +601,8 @@ class MultibodyPlant:
             self._use_pre_step(False)
             self._set_loads(torque, jump=True)
         self._first_step = True
-        ok = self._solve(self.step_index, self.step_index + 1)
+        self._solve(self.step_index, self.step_index + 1)
         self.step_index += 1
-        if ok:
-            self._snapshot()
 
     def _solve(self, first: int, last: int) -> bool:
         """Integrate from sample ``first`` to sample ``last``; False (and stopped) on failure.
@@ -620,9 +618,14 @@ class MultibodyPlant:
             reason = "" if ok else self.solver.GetErrorString() or "Newton did not converge"
         except (RuntimeError, ValueError) as err:  # Exudyn raises on some solver failures
             ok, reason = False, str(err)
-        if ok:
-            q = self.mbs.systemData.GetODE2Coordinates()
-            if not np.all(np.isfinite(q)):
+        if ok:  # keep the new state only when it is finite (else the last good one stays)
+            sd = self.mbs.systemData
+            q = np.asarray(sd.GetODE2Coordinates())
+            v = np.asarray(sd.GetODE2Coordinates_t())
+            a = np.asarray(sd.GetODE2Coordinates_tt())
+            if math.isfinite(float(q @ q + v @ v + a @ a)):
+                self._q, self._v, self._a = q, v, a
+            else:
                 ok, reason = False, "the solution became NaN or infinite"
         if not ok:
             self._fail(f"Newton failure at t = {self.time:.6f} s: {reason.strip()}")
@@ -706,9 +709,7 @@ class MultibodyPlant:
         self._batch_sample = -1
         if self.state != FAILED and u.size:
             self._use_pre_step(True)
-            ok = self._solve(start, start + u.size)
-            if ok:
-                self._snapshot()
+            self._solve(start, start + u.size)
         self._batch_torque = None
         out = np.empty((u.size, 4))
         last = None

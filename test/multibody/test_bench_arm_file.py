@@ -75,3 +75,18 @@ def test_bad_files_are_rejected_naming_the_parameter(tmp_path: Path) -> None:
         path.write_text(content, encoding="utf-8")
         with pytest.raises(ConfigError, match=name):
             load_bench_arm(path)
+
+
+def test_multibody_imports_neither_ros_nor_the_design_model() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, flexarm_ros.multibody\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rcl_interfaces',"
+        " 'std_msgs', 'sensor_msgs') or m.startswith(('flexarm_ros.model', 'flexarm_ros.sim',"
+        " 'flexarm_ros.nodes', 'flexarm_ros.cli')))\n"
+        "print(bad)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
