@@ -11,9 +11,9 @@ mode (``simulate``: one solver call, torque from a buffer), with the sub-steps t
 generalized-alpha period error below 0.1 % up to 5000 rad/s (10 steps of 20 us), for both Newton
 strategies: modified Newton with one Jacobian per sample, kept while Newton contracts (the
 default), and a fresh Jacobian in every step. The last column is the largest difference between
-the stepwise and the batch readings relative to each signal's range (0: bitwise equal). The baseline measured in the same run is the ROM
-simulator (``flexarm_ros.sim.PlantSimulator`` on the config/arm.yaml family, 26 states) stepping
-the same torque sequence.
+the stepwise and the batch readings relative to each signal's range (0: bitwise equal). The
+baseline measured in the same run is the ROM simulator (``flexarm_ros.sim.PlantSimulator`` on
+the config/arm.yaml family, 26 states) stepping the same torque sequence.
 
 Target (issue 15): stepwise >= 5000 samples/s (1x real time at 5 kHz) for 8 elements with the
 accuracy sub-steps. The script exits 1 when the target is missed.

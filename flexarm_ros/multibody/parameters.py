@@ -151,7 +151,8 @@ class StageParameters:
                     f"{self.arm_length!r}] m, got {value!r}."
                 )
                 raise ConfigError(msg)
-        if isinstance(self.elements, bool) or not isinstance(self.elements, int) or self.elements < 1:
+        elements = self.elements
+        if isinstance(elements, bool) or not isinstance(elements, int) or elements < 1:
             msg = f"Bench-arm parameter 'elements' must be an integer >= 1, got {self.elements!r}."
             raise ConfigError(msg)
         if not self.rigid_coupling and self.rotor_inertia <= 0.0:
@@ -184,7 +185,9 @@ class StageParameters:
     @property
     def base_frequency(self) -> float:
         """Undamped base-frame frequency sqrt(k_b/J_b) [rad/s] (inf for a rigid base)."""
-        return math.sqrt(self.base_stiffness / self.base_inertia) if self.flexible_base else math.inf
+        if not self.flexible_base:
+            return math.inf
+        return math.sqrt(self.base_stiffness / self.base_inertia)
 
     def replace(self, **changes: Any) -> StageParameters:
         """Return a copy with some fields changed (validated again)."""
@@ -287,7 +290,8 @@ class DriveParameters:
         for name, top in (("delay_samples", 100), ("ripple_order", 1000), ("encoder_bits", 40)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
-                msg = f"Bench-arm parameter {name!r} must be an integer in [0, {top}], got {value!r}."
+                msg = (f"Bench-arm parameter {name!r} must be an integer in [0, {top}], "
+                       f"got {value!r}.")
                 raise ConfigError(msg)
         if self.static_friction and self.static_friction < self.coulomb_friction:
             msg = (
@@ -395,7 +399,8 @@ class IntegratorSettings:
                 f"need numerical damping), got {self.spectral_radius!r}."
             )
             raise ConfigError(msg)
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 0:
+        substeps = self.substeps
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 0:
             msg = f"Bench-arm parameter 'substeps' must be an integer >= 0, got {self.substeps!r}."
             raise ConfigError(msg)
         needed = substeps_for(self.sample_time, self.max_frequency, self.period_tolerance)
@@ -462,7 +467,8 @@ def _build(cls: type, mapping: dict[str, Any], names: tuple[str, ...] | None, wh
             values[key] = value
         elif key == "jacobian_update_per_step":
             if not isinstance(value, bool):
-                msg = f"Bench-arm parameter {key!r} in {where} must be true or false, got {value!r}."
+                msg = (f"Bench-arm parameter {key!r} in {where} must be true or false, "
+                       f"got {value!r}.")
                 raise ConfigError(msg)
             values[key] = value
         else:

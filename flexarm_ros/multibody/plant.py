@@ -6,7 +6,8 @@ An independent reference of the design model: nothing here comes from :mod:`flex
 - **rotor** J_m: ``Node1D`` + ``ObjectRotationalMass1D``; the motor torque (drive torque +
   ripple/cogging - bearing friction) is a ``LoadCoordinate`` on it;
 - **coupling**: ``ObjectConnectorCoordinateSpringDamper`` (k, beta*k) between the rotor angle and
-  the hub angle (absent for a rigid coupling: then J_m is part of the hub and the torque acts on it);
+  the hub angle (absent for a rigid coupling: then J_m is part of the hub and the torque acts on
+  it);
 - **hub** J_h: ``NodeRigidBody2D`` + ``ObjectRigidBody2D``, pinned to the ground by
   ``ObjectJointRevolute2D``;
 - **arm**: n ``ObjectANCFCable2D`` elements (cubic Hermite in absolute nodal coordinates: position
@@ -15,9 +16,10 @@ An independent reference of the design model: nothing here comes from :mod:`flex
   ``MarkerBodyRigid`` on the hub. Large rotation and large deflection are exact (no rotating-frame
   linearisation): centrifugal stiffening appears by itself;
 - **payload** m_p at r_p anywhere on an element: an ``ObjectGenericODE2`` on the element's two
-  nodes with the constant mass matrix m_p S^T S (S the element's shape functions at r_p; exact under
-  large rotation because ANCF positions are linear in the nodal coordinates). With a rotary inertia
-  J_p > 0 the payload is instead a rigid body (m_p, J_p) clamped to the cable at r_p;
+  nodes with the constant mass matrix m_p S^T S (S the element's shape functions at r_p; exact
+  under large rotation because ANCF positions are linear in the nodal coordinates). With a
+  rotary inertia J_p > 0 the payload is instead a rigid body (m_p, J_p) clamped to the cable at
+  r_p (moving it live is then not supported);
 - **base/stator**: the reaction path of the motor torque, a ``Node1D`` + ``ObjectRotationalMass1D``
   (J_b) on a torsional spring-damper to the ground (the base-frame mode near 1 kHz of sec. 3.2);
   the encoder measures the rotor angle relative to it and the bearing friction acts between them;
@@ -90,7 +92,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from flexarm_ros.errors import ConfigError, SimulationError
-from flexarm_ros.multibody.parameters import BenchArmParameters, StageParameters
+from flexarm_ros.multibody.parameters import BenchArmParameters
 
 if "exudyn" not in sys.modules:
     sys.exudynFast = False  # type: ignore[attr-defined]  # pin the regular (reference) module
@@ -231,8 +233,8 @@ class MultibodyPlant:
     def __init__(self, params: BenchArmParameters | None = None, *,
                  command_limit: float = math.inf) -> None:
         if EXUDYN_MODULE != "exudynCPP":
-            msg = (f"The multibody plant needs the regular Exudyn module, but {EXUDYN_MODULE!r} is "
-                   "loaded (sys.exudynFast or EXUDYN_MODULE=fast was set before import).")
+            msg = (f"The multibody plant needs the regular Exudyn module, but {EXUDYN_MODULE!r} "
+                   "is loaded (sys.exudynFast or EXUDYN_MODULE=fast was set before import).")
             raise SimulationError(msg)
         if not (command_limit > 0.0):
             msg = f"command_limit must be > 0 N m, got {command_limit!r}."
@@ -261,8 +263,8 @@ class MultibodyPlant:
         ratio = slope * self.parameters.integrator.step_size / inertia
         if ratio > 0.5:
             msg = (
-                f"Bench-arm parameter 'friction_smoothing' = {d.friction_smoothing!r} rad/s is too "
-                f"sharp: the friction slope {slope:.3g} N m s/rad times the step "
+                f"Bench-arm parameter 'friction_smoothing' = {d.friction_smoothing!r} rad/s is "
+                f"too sharp: the friction slope {slope:.3g} N m s/rad times the step "
                 f"{self.parameters.integrator.step_size:.3g} s over the rotor inertia is "
                 f"{ratio:.2f} (> 0.5, the friction is evaluated at each step start)."
             )
@@ -278,13 +280,16 @@ class MultibodyPlant:
         mbs = sc.AddSystem()
         ground = mbs.AddObject(ei.ObjectGround())
         ground_node = mbs.AddNode(ei.NodePointGround())
-        m_ground_coord = mbs.AddMarker(ei.MarkerNodeCoordinate(nodeNumber=ground_node, coordinate=0))
+        m_ground_coord = mbs.AddMarker(
+            ei.MarkerNodeCoordinate(nodeNumber=ground_node, coordinate=0))
 
         # hub (J_m joins it for a rigid coupling)
         hub_inertia = stage.hub_inertia + (stage.rotor_inertia if stage.rigid_coupling else 0.0)
         hub_node = mbs.AddNode(ei.NodeRigidBody2D(referenceCoordinates=[0.0, 0.0, 0.0]))
-        hub = mbs.AddObject(ei.ObjectRigidBody2D(mass=1.0, inertia=hub_inertia, nodeNumber=hub_node))
-        m_ground_pos = mbs.AddMarker(ei.MarkerBodyPosition(bodyNumber=ground, localPosition=[0, 0, 0]))
+        hub = mbs.AddObject(  # pinned: its mass does not matter
+            ei.ObjectRigidBody2D(mass=1.0, inertia=hub_inertia, nodeNumber=hub_node))
+        m_ground_pos = mbs.AddMarker(
+            ei.MarkerBodyPosition(bodyNumber=ground, localPosition=[0, 0, 0]))
         m_hub_pos = mbs.AddMarker(ei.MarkerBodyPosition(bodyNumber=hub, localPosition=[0, 0, 0]))
         mbs.AddObject(ei.ObjectJointRevolute2D(markerNumbers=[m_ground_pos, m_hub_pos]))
         m_hub_angle = mbs.AddMarker(ei.MarkerNodeCoordinate(nodeNumber=hub_node, coordinate=2))
@@ -295,7 +300,8 @@ class MultibodyPlant:
             rotor_node, m_rotor = hub_node, m_hub_angle
         else:
             rotor_node = mbs.AddNode(ei.Node1D(referenceCoordinates=[0.0]))
-            mbs.AddObject(ei.ObjectRotationalMass1D(inertia=stage.rotor_inertia, nodeNumber=rotor_node))
+            mbs.AddObject(
+                ei.ObjectRotationalMass1D(inertia=stage.rotor_inertia, nodeNumber=rotor_node))
             m_rotor = mbs.AddMarker(ei.MarkerNodeCoordinate(nodeNumber=rotor_node, coordinate=0))
             mbs.AddObject(ei.ObjectConnectorCoordinateSpringDamper(
                 markerNumbers=[m_rotor, m_hub_angle], stiffness=stage.coupling_stiffness,
@@ -307,22 +313,27 @@ class MultibodyPlant:
         stator_node = None
         if stage.flexible_base:
             stator_node = mbs.AddNode(ei.Node1D(referenceCoordinates=[0.0]))
-            mbs.AddObject(ei.ObjectRotationalMass1D(inertia=stage.base_inertia, nodeNumber=stator_node))
+            mbs.AddObject(
+                ei.ObjectRotationalMass1D(inertia=stage.base_inertia, nodeNumber=stator_node))
             m_stator = mbs.AddMarker(ei.MarkerNodeCoordinate(nodeNumber=stator_node, coordinate=0))
-            damping = 2.0 * stage.base_damping_ratio * math.sqrt(stage.base_stiffness * stage.base_inertia)
+            damping = 2.0 * stage.base_damping_ratio * math.sqrt(
+                stage.base_stiffness * stage.base_inertia)
             mbs.AddObject(ei.ObjectConnectorCoordinateSpringDamper(
                 markerNumbers=[m_ground_coord, m_stator], stiffness=stage.base_stiffness,
                 damping=damping))
             self._load_stator = mbs.AddLoad(ei.LoadCoordinate(markerNumber=m_stator, load=0.0))
 
         # arm: ANCF cable elements, straight along x from the axis
-        nodes = [mbs.AddNode(ei.NodePoint2DSlope1(referenceCoordinates=[j * length, 0.0, 1.0, 0.0]))
-                 for j in range(n + 1)]
+        nodes = [
+            mbs.AddNode(ei.NodePoint2DSlope1(referenceCoordinates=[j * length, 0.0, 1.0, 0.0]))
+            for j in range(n + 1)
+        ]
         for j in range(n):
             mbs.AddObject(ei.ObjectANCFCable2D(
                 length=length, massPerLength=stage.mass_per_length,
                 bendingStiffness=stage.flexural_rigidity, axialStiffness=stage.axial_rigidity,
-                bendingDamping=beta * stage.flexural_rigidity, axialDamping=beta * stage.axial_rigidity,
+                bendingDamping=beta * stage.flexural_rigidity,
+                axialDamping=beta * stage.axial_rigidity,
                 nodeNumbers=[nodes[j], nodes[j + 1]], useReducedOrderIntegration=1,
                 visualization=ei.VObjectANCFCable2D(show=False)))
         m_root = mbs.AddMarker(ei.MarkerNodeRigid(nodeNumber=nodes[0]))
@@ -350,7 +361,9 @@ class MultibodyPlant:
         idx_second = mbs.GetNodeODE2Index(nodes[sensor_element + 1])
         self._sensor_idx = np.r_[idx_first:idx_first + 4, idx_second:idx_second + 4]
         self._sensor_ref = np.r_[
-            [sensor_element * length, 0.0, 1.0, 0.0], [(sensor_element + 1) * length, 0.0, 1.0, 0.0]]
+            [sensor_element * length, 0.0, 1.0, 0.0],
+            [(sensor_element + 1) * length, 0.0, 1.0, 0.0],
+        ]
         self._i_rotor = mbs.GetNodeODE2Index(rotor_node) + (2 if stage.rigid_coupling else 0)
         self._i_hub = mbs.GetNodeODE2Index(hub_node) + 2
         self._i_stator = mbs.GetNodeODE2Index(stator_node) if stator_node is not None else None
@@ -461,7 +474,8 @@ class MultibodyPlant:
     def _pre_step(self, mbs: Any, t: float) -> bool:
         """Called by Exudyn before each step with the step's END time ``t``."""
         if self._batch_torque is not None:
-            k = int(math.floor((t - 0.5 * self.parameters.integrator.step_size) / self.sample_time))
+            half_step = 0.5 * self.parameters.integrator.step_size
+            k = int(math.floor((t - half_step) / self.sample_time))
             k -= self._batch_start
             new_sample = k != self._batch_sample
             if new_sample:
@@ -532,7 +546,9 @@ class MultibodyPlant:
 
     # ------------------------------------------------------------------ sensors
 
-    def _true_outputs(self, q: FloatArray, v: FloatArray, a: FloatArray) -> tuple[float, float, float]:
+    def _true_outputs(
+        self, q: FloatArray, v: FloatArray, a: FloatArray
+    ) -> tuple[float, float, float]:
         angle, rate = q[self._i_rotor], v[self._i_rotor]
         if self._i_stator is not None:
             angle -= q[self._i_stator]
@@ -543,7 +559,9 @@ class MultibodyPlant:
         normal_acc = (slope[0] * acc[1] - slope[1] * acc[0]) / math.hypot(slope[0], slope[1])
         return float(angle), float(rate), float(normal_acc)
 
-    def _sensors(self, step: int, angle: float, rate: float, acc: float, effort: float) -> PlantReading:
+    def _sensors(
+        self, step: int, angle: float, rate: float, acc: float, effort: float
+    ) -> PlantReading:
         d = self.parameters.drive
         if d.noisy:
             noise = self._rng.standard_normal(2)
@@ -719,7 +737,8 @@ class MultibodyPlant:
                 last = row
             effort = torques[k - 1] if k else self.applied_torque
             if last is None or not np.all(np.isfinite(row)):
-                row = last if last is not None else np.array(self._true_outputs(self._q, self._v, self._a))
+                current = np.array(self._true_outputs(self._q, self._v, self._a))
+                row = last if last is not None else current
                 effort = 0.0 if self.state == FAILED else effort
             r = self._sensors(start + k, float(row[0]), float(row[1]), float(row[2]), effort)
             out[k] = (r.position, r.velocity, r.effort, r.acceleration)

@@ -61,7 +61,8 @@ def test_bad_files_are_rejected_naming_the_parameter(tmp_path: Path) -> None:
     text = BENCH.read_text(encoding="utf-8")
     cases = {
         "payload_position": text.replace("payload_position: 0.1935", "payload_position: 0.30"),
-        "coupling_stiffness": text.replace("coupling_stiffness: 760.0", "coupling_stiffness: -5.0"),
+        "coupling_stiffness": text.replace("coupling_stiffness: 760.0",
+                                           "coupling_stiffness: -5.0"),
         "flexural_rigidity": text.replace("flexural_rigidity: 12.03", "flexural_rigidity: 0.0"),
         "base_stiffness": text.replace("base_stiffness: 7.28e+5", "base_stiffness: 0.0"),
         "substeps": text.replace("substeps: 0 ", "substeps: 2 "),

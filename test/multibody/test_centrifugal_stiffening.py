@@ -63,7 +63,8 @@ def _rotating_frame_first_mode(params: ArmParameters, omega: float) -> float:
 def _fit_first_mode(signal: np.ndarray, lo: float, hi: float) -> float:
     """Frequency [rad/s] of the dominant damped sinusoid in [lo, hi] (plus the 2nd mode)."""
     t = np.arange(signal.size) * DT
-    spec = np.abs(np.fft.rfft((signal - signal.mean()) * np.hanning(signal.size), 16 * signal.size))
+    windowed = (signal - signal.mean()) * np.hanning(signal.size)
+    spec = np.abs(np.fft.rfft(windowed, 16 * signal.size))
     w = 2 * np.pi * np.fft.rfftfreq(16 * signal.size, DT)
     w1 = w[np.argmax(spec * ((w > lo) & (w < hi)))]
     w2 = w[np.argmax(spec * ((w > 4 * lo) & (w < 12 * hi)))]

@@ -3,8 +3,8 @@
 Exudyn linearises the assembled system about its straight rest state and projects the clamp and
 pin constraints out (``ComputeODE2Eigenvalues``); the FE model of :mod:`flexarm_ros.model.beam` is
 assembled with the same parameters and the same mesh. The multibody model has axial degrees of
-freedom that a transverse-only model lacks (axial cable modes, the payload's axial mode), so each FE
-mode is matched to the nearest multibody eigenvalue.
+freedom that a transverse-only model lacks (axial cable modes, the payload's axial mode), so each
+FE mode is matched to the nearest multibody eigenvalue.
 """
 
 from __future__ import annotations

@@ -157,7 +157,8 @@ def test_torque_ripple_is_a_harmonic_of_the_rotor_angle() -> None:
 
 
 def test_flexible_base_mode_and_relative_encoder() -> None:
-    stage = StageParameters(elements=4, base_inertia=0.02, base_stiffness=0.02 * (2 * math.pi * 960) ** 2)
+    stiffness = 0.02 * (2 * math.pi * 960) ** 2
+    stage = StageParameters(elements=4, base_inertia=0.02, base_stiffness=stiffness)
     plant = MultibodyPlant(BenchArmParameters(stage=stage))
     omega = np.sqrt(np.abs(plant.mbs.ComputeODE2Eigenvalues()[0]))
     assert np.min(np.abs(omega - stage.base_frequency)) / stage.base_frequency < 1e-9
@@ -203,7 +204,7 @@ def test_live_load_position_keeps_the_encoder_signals() -> None:
          "friction_smoothing"),
     ],
 )
-def test_bad_parameters_are_rejected_naming_the_parameter(build, name: str) -> None:  # noqa: ANN001
+def test_bad_parameters_are_rejected_naming_the_parameter(build, name: str) -> None:
     with pytest.raises(ConfigError, match=name):
         build()
 
@@ -223,7 +224,8 @@ def test_newton_failure_stops_cleanly_with_zero_torque() -> None:
     y = _stepwise(plant, np.full(5, 0.1))
     assert np.all(np.isfinite(y)) and np.all(y[:, 2] == 0.0)
     assert plant.step_index == 9  # time still advances
-    batch = MultibodyPlant(BenchArmParameters(stage=RIGID)).simulate(np.array([0.1, 1e9, 0.1, 0.1]))
+    batch = MultibodyPlant(BenchArmParameters(stage=RIGID)).simulate(
+        np.array([0.1, 1e9, 0.1, 0.1]))
     assert np.all(np.isfinite(batch)) and batch[-1, 2] == 0.0
 
 
