@@ -7,6 +7,8 @@ MultibodyPlant
     ``flexarm_ros.sim.PlantSimulator``) or in batch.
 PlantReading
     One sample of the sensors.
+MultibodyBackend, bench_parameters_for
+    The plant as ``plant_sim``'s ``multibody`` backend (bench file, dial position, status).
 BenchArmParameters, StageParameters, DriveParameters, IntegratorSettings
     Its parameters; :func:`load_bench_arm` reads them from ``config/bench_arm.yaml``.
 substeps_for, period_error
@@ -17,6 +19,7 @@ ancf_shape_functions
 
 from __future__ import annotations
 
+from flexarm_ros.multibody.backend import MultibodyBackend, bench_parameters_for
 from flexarm_ros.multibody.parameters import (
     BENCH_ARM_FILE,
     GRAVITY_ACCEL_RANGE_50G,
@@ -42,10 +45,12 @@ __all__ = [
     "BenchArmParameters",
     "DriveParameters",
     "IntegratorSettings",
+    "MultibodyBackend",
     "MultibodyPlant",
     "PlantReading",
     "StageParameters",
     "ancf_shape_functions",
+    "bench_parameters_for",
     "load_bench_arm",
     "period_error",
     "substeps_for",

@@ -1,4 +1,17 @@
-"""ROS 2 node ``plant_sim``: the ROM simulator of the flexible arm (a drop-in for the drive).
+"""ROS 2 node ``plant_sim``: the simulated flexible arm (a drop-in for the drive).
+
+Two backends (parameter ``model.kind``, read-only): ``rom`` (default) steps the ROM family of
+``config/arm.yaml`` (:class:`flexarm_ros.sim.plant_simulator.PlantSimulator`); ``multibody`` steps
+the independent Exudyn model of the bench arm (:class:`flexarm_ros.multibody.MultibodyBackend`)
+read from ``model.bench_file`` (default: the installed ``flexarm_ros.multibody.BENCH_ARM_FILE``):
+its drive and sensor realism come from that file (the ``realism.*`` parameters are the ROM's), its
+``integrator.sample_time`` must equal 1/``sample_rate``, ``load_position`` is the dial position
+(the payload sits at it plus the bench file's mounting offset from the nominal position of
+``model.arm_file``). Topics, QoS, timing modes and counters are the same; the status says which
+backend runs and, for ``multibody``, its state (``failed`` with the reason after a Newton failure:
+the plant then applies zero torque and repeats its last finite reading). The multibody plant
+computes ~400 samples/s here, so ``real_time`` at 5 kHz falls behind (counted as overruns);
+use ``lock_step``.
 
 Topics (all relative, SI units)
 -------------------------------
@@ -42,7 +55,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -68,6 +81,9 @@ from flexarm_ros.nodes._common import (
 )
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
 
+if TYPE_CHECKING:
+    from flexarm_ros.multibody.backend import MultibodyBackend
+
 __all__ = ["PlantSimNode", "main"]
 
 
@@ -90,6 +106,7 @@ class PlantSimNode(Node):
         self.stale_commands = 0
         self.commands_received = 0
         self.overruns = 0
+        self._failure_logged = False
         self._t0 = 0.0
         self._started = False
         self._waiting_since = 0.0
@@ -103,7 +120,8 @@ class PlantSimNode(Node):
         self._imu_msg.header.frame_id = ACCEL_FRAME
         self._imu_msg.orientation_covariance[0] = -1.0
         self._imu_msg.angular_velocity_covariance[0] = -1.0
-        var = self.sim.realism.accel_noise_std**2
+        var = (self.sim.accel_noise_std if self.model_kind == "multibody"
+               else self.sim.realism.accel_noise_std) ** 2
         self._imu_msg.linear_acceleration_covariance = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
         self._clock_msg = Clock()
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -115,7 +133,7 @@ class PlantSimNode(Node):
         self.create_timer(0.5, self._publish_status)
         self.get_logger().info(
             f"plant_sim: {self.timing_mode} at {self.sample_rate:g} Hz, "
-            f"{self.sim.plant.n_states} states, load position {self.sim.load_position!r} m"
+            f"{self.model_kind} backend, load position {self.sim.load_position!r} m"
         )
 
     # ------------------------------------------------------------ parameters
@@ -136,6 +154,17 @@ class PlantSimNode(Node):
                 "Publish sensor topics reliable (always so in lock-step).", read_only=True)
         declare(self, "lock_step.timeout", 1.0,
                 "Wall time to wait for the command of a sample in lock-step [s].", low=1e-4, high=3600.0)
+        self.model_kind = declare(
+            self, "model.kind", "rom",
+            "Plant backend: rom (ROM family) or multibody (Exudyn bench arm of model.bench_file).",
+            read_only=True,
+        )
+        if self.model_kind not in ("rom", "multibody"):
+            msg = f"Parameter 'model.kind' must be 'rom' or 'multibody', got {self.model_kind!r}."
+            raise FlexarmError(msg)
+        declare(self, "model.bench_file", "",
+                "Bench-arm file of the multibody backend; '' = the installed one (BENCH_ARM_FILE).",
+                read_only=True)
         declare(self, "model.arm_file", "",
                 "Arm parameter YAML (ROS parameter file with an 'arm' block); '' = installed config/arm.yaml.",
                 read_only=True)
@@ -171,7 +200,18 @@ class PlantSimNode(Node):
     def _param(self, name: str) -> Any:
         return self.get_parameter(name).value
 
-    def _build_simulator(self) -> PlantSimulator:
+    def _build_simulator(self) -> PlantSimulator | MultibodyBackend:
+        if self.model_kind == "multibody":  # the one place where the backend is chosen
+            from flexarm_ros.multibody import BENCH_ARM_FILE, MultibodyBackend  # Exudyn if used
+
+            arm = str(self._param("model.arm_file")) or str(default_config_path("arm.yaml"))
+            bench = str(self._param("model.bench_file")) or str(default_config_path(BENCH_ARM_FILE))
+            return MultibodyBackend.from_file(
+                bench, sample_time=1.0 / self.sample_rate,
+                load_position=float(self._param("load_position")),
+                nominal_payload_position=load_arm_parameters(arm).payload_position,
+                command_limit=float(self._param("command_limit")),
+            )
         realism = Realism(
             encoder_bits=int(self._param("realism.encoder_bits")),
             position_noise_std=float(self._param("realism.position_noise_std")),
@@ -326,7 +366,13 @@ class PlantSimNode(Node):
             "stale_commands": self.stale_commands,
             "commands_received": self.commands_received,
             "real_time_overruns": self.overruns,
+            "backend": self.model_kind,
         }
+        if self.model_kind == "multibody":
+            status.update(self.sim.status())
+            if self.sim.failed and not self._failure_logged:
+                self._failure_logged = True
+                self.get_logger().error(f"multibody plant stopped: {status['reason']}")
         self._pub_status.publish(String(data=json.dumps(status)))
 
 
