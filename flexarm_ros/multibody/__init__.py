@@ -7,6 +7,9 @@ MultibodyPlant
     ``flexarm_ros.sim.PlantSimulator``) or in batch.
 PlantReading
     One sample of the sensors.
+BenchLinearization, linearize, sensitivity_peak, bench_sensitivity_peaks
+    The arm's linearisation about the operating point (drive chain and delay included,
+    discretised) and Ms = ||S||_inf of a controller on it per load position.
 MultibodyBackend, bench_parameters_for
     The plant as ``plant_sim``'s ``multibody`` backend (bench file, dial position, status).
 BenchArmParameters, StageParameters, DriveParameters, IntegratorSettings
@@ -20,6 +23,13 @@ ancf_shape_functions
 from __future__ import annotations
 
 from flexarm_ros.multibody.backend import MultibodyBackend, bench_parameters_for
+from flexarm_ros.multibody.linearization import (
+    BenchLinearization,
+    SensitivityPeak,
+    bench_sensitivity_peaks,
+    linearize,
+    sensitivity_peak,
+)
 from flexarm_ros.multibody.parameters import (
     BENCH_ARM_FILE,
     GRAVITY_ACCEL_RANGE_50G,
@@ -43,15 +53,20 @@ __all__ = [
     "EXUDYN_MODULE",
     "GRAVITY_ACCEL_RANGE_50G",
     "BenchArmParameters",
+    "BenchLinearization",
     "DriveParameters",
     "IntegratorSettings",
     "MultibodyBackend",
     "MultibodyPlant",
     "PlantReading",
+    "SensitivityPeak",
     "StageParameters",
     "ancf_shape_functions",
     "bench_parameters_for",
+    "bench_sensitivity_peaks",
+    "linearize",
     "load_bench_arm",
     "period_error",
+    "sensitivity_peak",
     "substeps_for",
 ]
