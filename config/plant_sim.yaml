@@ -8,6 +8,8 @@ plant_sim:
     lock_step:
       timeout: 1.0                 # [s] wall time
     model:
+      kind: rom                    # rom (ROM family below) | multibody (Exudyn model of bench_file)
+      bench_file: ""               # multibody: "" = the installed bench-arm file (its drive/sensors)
       arm_file: ""                 # "" = the installed config/arm.yaml
       plant_file: ""               # NPZ plant file instead of the analytical ROM family
       positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] load-mass grid (eq. 46)

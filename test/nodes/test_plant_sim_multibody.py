@@ -148,3 +148,18 @@ def test_unknown_model_kind_stops_the_node_at_start_up(
     assert node.wait(timeout=30.0) == 2
     err = (tmp_path / "plant_sim.err").read_text()
     assert "ERROR: plant_sim cannot start" in err and "'model.kind'" in err
+
+
+def test_real_time_mode_runs_the_multibody_backend_and_counts_its_overruns(
+    tmp_path: Path, processes: Callable[..., subprocess.Popen[bytes]],  # noqa: F811
+    ros: _RosSide,  # noqa: F811
+) -> None:
+    path = _bench_file(tmp_path)
+    node = processes([*NODE_CMD, "-p", "model.kind:=multibody", "-p",
+                      f"model.bench_file:={path}"], "plant_sim")
+    first = ros.wait_status(lambda s: s["step"] > 0, timeout=30.0)
+    later = ros.wait_status(lambda s: s["time"] >= first["time"] + 0.05, timeout=30.0)
+    assert node.poll() is None
+    assert later["backend"] == "multibody" and later["state"] == "running"
+    # ~400 samples/s of computation against 5000 due: it falls behind and says so
+    assert later["real_time_overruns"] > 0
