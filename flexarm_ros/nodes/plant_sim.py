@@ -163,7 +163,7 @@ class PlantSimNode(Node):
             msg = f"Parameter 'model.kind' must be 'rom' or 'multibody', got {self.model_kind!r}."
             raise FlexarmError(msg)
         declare(self, "model.bench_file", "",
-                "Bench-arm file of the multibody backend; '' = the installed one (BENCH_ARM_FILE).",
+                "Bench-arm file of the multibody backend; '' = the installed BENCH_ARM_FILE.",
                 read_only=True)
         declare(self, "model.arm_file", "",
                 "Arm parameter YAML (ROS parameter file with an 'arm' block); '' = installed config/arm.yaml.",
@@ -205,7 +205,8 @@ class PlantSimNode(Node):
             from flexarm_ros.multibody import BENCH_ARM_FILE, MultibodyBackend  # Exudyn if used
 
             arm = str(self._param("model.arm_file")) or str(default_config_path("arm.yaml"))
-            bench = str(self._param("model.bench_file")) or str(default_config_path(BENCH_ARM_FILE))
+            bench = str(self._param("model.bench_file")) or str(
+                default_config_path(BENCH_ARM_FILE))
             return MultibodyBackend.from_file(
                 bench, sample_time=1.0 / self.sample_rate,
                 load_position=float(self._param("load_position")),
