@@ -48,7 +48,7 @@ ROSDEP_KEYS = {
 }
 # Third-party modules without any rosdep key: package.xml must say in a comment that they are
 # installed from PyPI.
-PYPI_ONLY = ("fmpy",)
+PYPI_ONLY = ("exudyn", "fmpy")
 _ROS_NAME = re.compile(
     r"^(rclpy|rcl|rcl_\w+|rcutils|rmw\w*|rosidl_\w+|ament_\w+|\w+_msgs|\w+_srvs|\w+_interfaces)$"
 )
