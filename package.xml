@@ -39,9 +39,9 @@
   <!-- fmpy (FMI 2.0 headers for the FMU of `flexarm model export`) has no rosdep key: it is
        installed from PyPI (pip install fmpy, as requirements/requirements.txt does); only FMU
        export needs it, and export_fmu says so when it is missing. -->
-  <!-- exudyn (the multibody "bench arm" backend of plant_sim, model.kind: multibody) has no
-       rosdep key either: pip install exudyn==1.13.6 (requirements/constraints.txt); the ROM
-       backend, the default, does not import it. -->
+  <!-- exudyn has no rosdep key either and is installed from PyPI (pip install exudyn==1.13.6,
+       requirements/constraints.txt): the multibody "bench arm" backend of plant_sim
+       (model.kind: multibody) needs it; the ROM backend, the default, does not import it. -->
 
   <test_depend>python3-pytest</test_depend>
 
