@@ -49,7 +49,8 @@ def add_export_parser(model_subparsers: Any) -> argparse.ArgumentParser:  # noqa
         description=__doc__.split("\n\n")[0],
     )
     parser.add_argument("--fmu", type=Path, required=True, metavar="FILE",
-                        help="output .fmu file (its stem becomes the model identifier)")
+                        help="output .fmu file (its stem becomes the model identifier; an "
+                        "existing directory is refused)")
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--plant", type=Path, metavar="NPZ", help="NPZ plant file to export")
     source.add_argument("--load-position", type=float, metavar="METRES",

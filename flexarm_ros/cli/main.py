@@ -5,8 +5,12 @@ top-level subcommand and sets ``func`` on every leaf parser to a function that t
 :class:`argparse.Namespace` and returns an exit code. :func:`main` dispatches to it.
 
 Exit codes: the subcommand's own code; 2 for a usage error, a missing subcommand or a
-:class:`~flexarm_ros.errors.FlexarmError` (printed as ``ERROR: <message>`` on stderr); 130 when
-interrupted.
+:class:`~flexarm_ros.errors.FlexarmError` (printed as ``ERROR: <message>`` on stderr); 1 for an
+operating-system error (a path below an existing file, a directory that cannot be created, a
+full disk: one ``ERROR:`` sentence naming the path) or when memory runs out; 130 when
+interrupted; 141 (128 + SIGPIPE, what a shell reports for ``yes | head``) when the reader of
+standard output has gone, e.g. ``flexarm model poles | head``: the rest of the output is
+discarded quietly.
 
 Run as the console script ``flexarm`` or as ``python -m flexarm_ros.cli.main``.
 """
@@ -14,6 +18,7 @@ Run as the console script ``flexarm`` or as ``python -m flexarm_ros.cli.main``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import TYPE_CHECKING
 
@@ -25,7 +30,10 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
     from types import ModuleType
 
-__all__ = ["COMMAND_MODULES", "build_parser", "main"]
+__all__ = ["CLOSED_PIPE_EXIT", "COMMAND_MODULES", "build_parser", "main"]
+
+#: Exit code when standard output is a pipe whose reader has exited (128 + SIGPIPE).
+CLOSED_PIPE_EXIT = 141
 
 #: Modules that each register one top-level subcommand through ``add_parser(subparsers)``.
 COMMAND_MODULES: tuple[ModuleType, ...] = (model_cmd, demo_cmd, tune_cmd, analyze_cmd)
@@ -65,9 +73,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
         Exit code: the subcommand's; 2 on a usage error, a missing subcommand or a
-        :class:`~flexarm_ros.errors.FlexarmError`; 0 after ``--help``/``--version``;
-        130 on KeyboardInterrupt.
+        :class:`~flexarm_ros.errors.FlexarmError`; 1 on an :class:`OSError` or a
+        :class:`MemoryError`; 0 after ``--help``/``--version``; 130 on KeyboardInterrupt;
+        :data:`CLOSED_PIPE_EXIT` when standard output was closed by its reader.
     """
+    try:
+        code = _dispatch(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+    except BrokenPipeError:
+        _discard_stdout()
+        return CLOSED_PIPE_EXIT
+    return code
+
+
+def _dispatch(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(None if argv is None else list(argv))
@@ -83,8 +102,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FlexarmError as err:
         print(f"ERROR: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        raise
+    except OSError as err:
+        print(f"ERROR: {_os_error_sentence(err)}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print("ERROR: The command ran out of memory; reduce the problem size.", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
+
+
+def _os_error_sentence(err: OSError) -> str:
+    """One sentence for an operating-system error, naming the path(s) from the error."""
+    reason = err.strerror or str(err)
+    if isinstance(err, FileExistsError) and err.filename is not None:
+        reason = "it exists and is not a directory"  # mkdir(exist_ok=True) on a file
+    if err.filename is None:
+        return f"{reason}."
+    where = repr(os.fsdecode(err.filename))
+    if err.filename2 is not None:
+        where += f" -> {os.fsdecode(err.filename2)!r}"
+    return f"Cannot use the path {where}: {reason}."
+
+
+def _discard_stdout() -> None:
+    """Point standard output at the null device so that the exit flush cannot fail again."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # replaced by a non-file (tests)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":

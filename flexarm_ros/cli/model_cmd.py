@@ -28,7 +28,12 @@ from typing import Any
 from flexarm_ros.cli import fea_cmd
 from flexarm_ros.cli.paths import default_config_path
 from flexarm_ros.errors import FlexarmError
-from flexarm_ros.model.arm import PUBLISHED_PARAMETERS, ArmParameters, load_arm_parameters
+from flexarm_ros.model.arm import (
+    MAX_ELEMENTS,
+    PUBLISHED_PARAMETERS,
+    ArmParameters,
+    load_arm_parameters,
+)
 from flexarm_ros.model.beam import (
     FORMULATIONS,
     Formulation,
@@ -79,7 +84,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:  # noqa: ANN401 - pr
         default="consistent",
         help="'consistent' (default, correct physics) or 'published' (matrices as printed)",
     )
-    poles.add_argument("--elements", type=int, metavar="N", help="number of beam elements")
+    poles.add_argument("--elements", type=int, metavar="N",
+                       help=f"number of beam elements, 1 to {MAX_ELEMENTS}")
     poles.add_argument(
         "--payload-position",
         type=float,

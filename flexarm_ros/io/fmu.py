@@ -518,7 +518,7 @@ def export_fmu(
         input ``torque`` [N m].
     path : path
         Output file (``.fmu`` appended if missing); the model identifier is its stem (made a C
-        identifier).
+        identifier). An existing directory is refused (name the file inside it instead).
     sample_time : float, optional
         Communication step [s] for which the exact ZOH matrices are precomputed here (e.g. 2e-4
         for the 5 kHz loop); also the default experiment's step size. Other step sizes are
@@ -536,8 +536,9 @@ def export_fmu(
     Raises
     ------
     ModelError
-        If ``sample_time`` is not positive and finite, a signal name is not unique, the compiler
-        is missing or the generated code does not compile.
+        If ``path`` is an existing directory, ``sample_time`` is not positive and finite, a
+        signal name is not unique, the compiler is missing or the generated code does not
+        compile.
     """
     if not isinstance(plant, Plant):
         msg = f"plant must be a flexarm_ros Plant, got {type(plant).__name__!r}."
@@ -548,6 +549,12 @@ def export_fmu(
     names = (*plant.input_names, *plant.output_names)
     if len(set(names)) != len(names):
         msg = f"FMU variable names must be unique; inputs and outputs are {names!r}."
+        raise ModelError(msg)
+    if Path(path).is_dir():
+        msg = (
+            f"The FMU path {str(path)!r} is an existing directory; give the file to write, "
+            f"e.g. {str(Path(path) / 'flexarm_rom.fmu')!r}."
+        )
         raise ModelError(msg)
     cc = shutil.which(compiler)
     if cc is None:

@@ -18,12 +18,20 @@ import yaml
 from flexarm_ros.errors import ConfigError
 
 __all__ = [
+    "MAX_ELEMENTS",
     "ArmParameters",
     "PUBLISHED_PARAMETERS",
     "arm_parameters_from_mapping",
     "load_arm_parameters",
     "read_ros_parameters",
 ]
+
+#: Largest number of beam elements accepted. The model is assembled and solved densely (a
+#: generalised eigenproblem of order ~2n): 2000 elements took 45 s and 1.3 GB, 100000 run out of
+#: memory, while 200 take a few seconds at most (4.8 s with 29 processes competing for 2 cores)
+#: and the modes the ROM keeps have converged long before (the first three flexible natural
+#: frequencies agree between 100 and 200 elements to 2e-8 relative).
+MAX_ELEMENTS = 200
 
 
 @dataclass(frozen=True)
@@ -50,7 +58,7 @@ class ArmParameters:
     sensor_position : float
         Distance of the accelerometer from the rotation axis along the arm, r_s [m].
     elements : int
-        Number of Hermite-cubic beam elements, n.
+        Number of Hermite-cubic beam elements, n, in ``[1, MAX_ELEMENTS]``.
     rotor_inertia : float
         Motor rotor inertia J_m [kg m^2]; with a rigid coupling it simply adds to the hub.
     coupling_stiffness : float
@@ -101,6 +109,13 @@ class ArmParameters:
                 raise ConfigError(msg)
         if not (isinstance(self.elements, int) and self.elements >= 1):
             msg = f"Arm parameter 'elements' must be an integer >= 1, got {self.elements!r}."
+            raise ConfigError(msg)
+        if self.elements > MAX_ELEMENTS:
+            msg = (
+                f"Arm parameter 'elements' must be at most {MAX_ELEMENTS} (the dense model "
+                f"grows as n^3 in time and n^2 in memory; the modes the ROM keeps have "
+                f"converged long before), got {self.elements!r}."
+            )
             raise ConfigError(msg)
         if math.isfinite(self.coupling_stiffness) and self.rotor_inertia <= 0.0:
             msg = (
