@@ -139,7 +139,10 @@ def spin_events(node: Node) -> None:
             executor.spin_until_future_complete(stop, timeout_sec=0.5)
     finally:
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            # after a Ctrl-C the shutdown has begun: a repeated SIGINT (ros2 launch sends its
+            # own after the terminal's) is ignored instead of interrupting it (see run_node)
+            quiet = sig == signal.SIGINT and stop.done()
+            signal.signal(sig, signal.SIG_IGN if quiet else handler)
         executor.shutdown(timeout_sec=1.0)
 
 
@@ -158,7 +161,16 @@ def run_node(
     is built (bad parameters, unreadable files) is printed as ``ERROR: <name> cannot start: ...``
     and ends the process with exit code 2. ``destroy_node`` always runs, so nodes release what
     they hold there (the recorder closes its bag, the drive bridge disables the drive).
+
+    Ctrl-C/SIGINT or SIGTERM ends the process quietly with exit code 0. Once the shutdown has
+    begun SIGINT is ignored: ``ros2 launch`` interrupted in a terminal delivers the terminal's
+    SIGINT to every node and then sends its own, which would otherwise raise
+    ``KeyboardInterrupt`` inside ``destroy_node`` (a traceback, and resources left half
+    released). SIGTERM keeps its default action, so launch's escalation still ends a node
+    whose shutdown hangs.
     """
+    import signal  # noqa: PLC0415
+
     from flexarm_ros.errors import FlexarmError  # noqa: PLC0415 - keep this module light
 
     if executor == "events":
@@ -186,6 +198,10 @@ def run_node(
         if rclpy.ok():
             raise
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # shutdown has begun: a 2nd Ctrl-C is quiet
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # rclpy's own handlers (executor="single") are uninstalled by the shutdown, which
+        # restores Python's: keep ignoring until the process has exited
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
