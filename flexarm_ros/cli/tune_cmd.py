@@ -187,6 +187,7 @@ def format_summary(result: TuningResult) -> str:
     lines.append(f"  kp = {result.kp:.9g} N m s/rad, ki = {result.ki:.9g} N m/rad ({state})")
     if result.reason:
         lines.append(f"  {result.reason}")
+    lines.extend(f"  WARNING: {w}" for w in result.warnings)
     opt = result.optimum
     if result.feasible:
         lines.append(f"  binding: {opt.binding_plant}, {opt.binding_constraint} at "

@@ -604,7 +604,8 @@ class InfeasibilityReport:
     ----------
     best_gamma_scale : float
         Smallest factor ``tau`` for which all constraints with ``tau * gamma`` have a
-        stabilising solution (bisection on ``tau``, relative accuracy ~1e-5).
+        stabilising solution (bisection on ``tau``, relative accuracy ~1e-5); ``inf`` (and the
+        best point NaN) when the gain-margin floor, which no ``tau`` relaxes, empties it.
     best_gammas : tuple of float
         ``tau * gamma`` per constraint (the best achievable gamma for a single constraint).
     best_kp, best_ki : float
@@ -615,7 +616,8 @@ class InfeasibilityReport:
     limiting : tuple of ActiveConstraint
         Pairs bounding the last admissible point at ``best_gamma_scale`` (ratio = 1).
     individually_empty : tuple of (str, str)
-        Plant/constraint pairs whose own region is empty at the posed gammas.
+        Plant/constraint pairs whose own region is empty at the posed gammas: each constraint
+        alone, and the gain-margin floor alone as the constraint ``'gain_margin'``.
     """
 
     best_gamma_scale: float
@@ -630,10 +632,10 @@ class InfeasibilityReport:
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form."""
         return {
-            "best_gamma_scale": self.best_gamma_scale,
-            "best_gammas": list(self.best_gammas),
-            "best_kp": self.best_kp,
-            "best_ki": self.best_ki,
+            "best_gamma_scale": _json_float(self.best_gamma_scale),
+            "best_gammas": [_json_float(g) for g in self.best_gammas],
+            "best_kp": _json_float(self.best_kp),
+            "best_ki": _json_float(self.best_ki),
             "emptying_plant": self.emptying_plant,
             "emptying_constraint": self.emptying_constraint,
             "limiting": [a.to_dict() for a in self.limiting],
@@ -1703,7 +1705,7 @@ class _Lines:
         ci, si = result.sources[k][0][col], result.sources[k][1][col]
         sp = self.prep.plants[k]
         if ci == _GM:
-            return name, "gain_margin", float(sp.omega[min(si + 1, sp.omega.size - 1)])
+            return name, GAIN_MARGIN, float(sp.omega[min(si + 1, sp.omega.size - 1)])
         return name, self.prep.constraints[ci].name, float(sp.omega[si])
 
 
@@ -2048,6 +2050,16 @@ def _refine_peaks(
                 b = sp.omega[min(i + 1, n - 1)]
                 if b > a:
                     brackets.append((ci, float(a), float(b), float(r[i])))
+                if i == 0 and sp.omega[0] > 0.0:
+                    # rising towards the grid's lowest frequency: the peak may lie below it
+                    # (small gains cross over there, e.g. T < 1.0001): extend the grid down
+                    below = np.geomspace(1e-3 * sp.omega[0], sp.omega[0], 61)[:-1]
+                    p, f, integ, ww = sp.evaluator(below)
+                    vals = _ratios(con, kp, ki, p, f, integ, ww[ci], np.zeros(below.size), tau)
+                    if np.max(vals) > r[0] * (1 + 1e-12):
+                        new.extend(below.tolist())
+                        if np.max(vals) > 1.0 + peak_rtol:
+                            exceeded = True
         if brackets:
             # two vectorised stages of local sampling (41 then 21 points per bracket) and a
             # parabola through the best three points locate every peak to ~1e-9 relative
@@ -2149,7 +2161,8 @@ def _max_ki_search(
     xtol = 1e-6 * (kp_hi - kp_lo)
     if previous is not None:
         grid0, tops0, kp0 = previous
-        step = grid0[1] - grid0[0]
+        i0 = int(np.searchsorted(grid0, kp0))  # local spacing (the grid is not uniform near 0)
+        step = 0.5 * (grid0[min(i0 + 1, grid0.size - 1)] - grid0[max(i0 - 1, 0)])
         window = np.linspace(max(kp0 - 3 * step, kp_lo), min(kp0 + 3 * step, kp_hi), 13)
         wtops = fun(window)
         kp_best, ki_best = _zoom_max(fun, window, wtops, xtol=xtol)
@@ -2160,7 +2173,7 @@ def _max_ki_search(
             if info[0] is not None:
                 return kp_best, ki_best, (res, info[0]), kp_lo, kp_hi, (grid0, tops0, kp_best)
     for _ in range(5):
-        grid = np.linspace(kp_lo, kp_hi, n_kp)
+        grid = _search_grid(kp_lo, kp_hi, n_kp)
         tops = fun(grid)
         if not auto_range or not np.isfinite(tops[-1]):
             break
@@ -2341,6 +2354,87 @@ def _shared_min_tau(
     return hi, ok_hi
 
 
+#: Constraint label of the upward gain-margin floor in reports.
+GAIN_MARGIN = "gain_margin"
+
+
+def _search_grid(kp_lo: float, kp_hi: float, n: int) -> FloatArray:
+    """``n`` equally spaced ``kp`` lines, plus lines geometrically down to ``1e-9 kp_hi``.
+
+    A problem whose admissible set exists only at small gains (a gain-margin floor of 1000, a
+    sensitivity bound near 1) has it in a sliver near ``kp = 0`` narrower than the linear step;
+    the geometric lines (4 per decade below the first step) find it, as the sliver reaches
+    down to ``kp = 0``.
+    """
+    linear = np.linspace(kp_lo, kp_hi, int(n))
+    if kp_lo > 0.0 or kp_hi <= 0.0:
+        return linear
+    first = linear[1]
+    small = np.geomspace(1e-9 * kp_hi, first, 9 * 4 + 1)[:-1]
+    return np.unique(np.concatenate([small, linear]))
+
+
+def _individually_empty(
+    lines: _Lines, kp_lo: float, kp_hi: float, gm: float | None
+) -> list[tuple[str, str]]:
+    """Plant/constraint pairs whose own admissible set is empty at the posed gammas.
+
+    Each constraint alone (without the gain-margin floor), and the gain-margin floor alone as
+    the constraint :data:`GAIN_MARGIN`, with the exact stabilising ``ki`` intervals per line
+    (:meth:`_Lines.evaluate`, the region's own computation) on :func:`_search_grid`.
+    """
+    prep = lines.prep
+    n_con = len(prep.constraints)
+    grid = _search_grid(kp_lo, kp_hi, 61)
+    out = []
+    for k, sp in enumerate(prep.plants):
+        pm = [j == k for j in range(len(prep.plants))]
+        cases = [([j == ci for j in range(n_con)], None, c.name)
+                 for ci, c in enumerate(prep.constraints)]
+        if gm is not None:
+            cases.append(([False] * n_con, gm, GAIN_MARGIN))
+        for cm, floor, label in cases:
+            res = lines.evaluate(grid, gm=floor, plant_mask=pm, constraint_mask=cm, mode="top")
+            if not any(res.inter):
+                out.append((sp.name, label))
+    return out
+
+
+def _gain_margin_empty(
+    prep: _Prepared,
+    kp_lo: float,
+    kp_hi: float,
+    gm: float,
+    criterion: str,
+    alone: list[tuple[str, str]],
+) -> Optimum:
+    """The report of a region emptied by the gain-margin floor (no gamma scale helps)."""
+    plant = next(p for p, c in alone if c == GAIN_MARGIN)
+    report = InfeasibilityReport(
+        best_gamma_scale=math.inf,
+        best_gammas=tuple(math.inf for _ in prep.constraints),
+        best_kp=math.nan,
+        best_ki=math.nan,
+        emptying_plant=plant,
+        emptying_constraint=GAIN_MARGIN,
+        limiting=(),
+        individually_empty=tuple(alone),
+    )
+    return Optimum(
+        kp=math.nan,
+        ki=math.nan,
+        feasible=False,
+        criterion=criterion,
+        binding_plant=plant,
+        binding_constraint=GAIN_MARGIN,
+        binding_frequency=math.nan,
+        gain_margin_floor=gm,
+        kp_range=(float(kp_lo), float(kp_hi)),
+        n_frequencies=tuple(int(sp.omega.size) for sp in prep.plants),
+        infeasibility=report,
+    )
+
+
 def _infeasible(
     prep: _Prepared,
     lines: _Lines,
@@ -2349,17 +2443,8 @@ def _infeasible(
     gm: float | None,
     criterion: str,
 ) -> Optimum:
-    names = [c.name for c in prep.constraints]
-    grid = np.linspace(kp_lo, kp_hi, 31)
-    # which plant/constraint pairs are empty on their own
-    alone = []
-    for k, sp in enumerate(prep.plants):
-        for ci, cname in enumerate(names):
-            pm = [j == k for j in range(len(prep.plants))]
-            cm = [j == ci for j in range(len(names))]
-            res = lines.evaluate(grid, gm=gm, plant_mask=pm, constraint_mask=cm, mode="top")
-            if not any(res.inter):
-                alone.append((sp.name, cname))
+    grid = _search_grid(kp_lo, kp_hi, 31)
+    alone = _individually_empty(lines, kp_lo, kp_hi, gm)
     # smallest feasible gamma scale: bracket by doubling, shared bisection, zoom over kp
     tau_hi = 1.0
     for _ in range(30):
@@ -2367,8 +2452,11 @@ def _infeasible(
         if any(lines.evaluate(grid, tau=tau_hi, gm=gm, mode="top").inter):
             break
     else:
-        msg = "The region stays empty for every gamma scale up to 2^30; check the problem."
-        raise ControlError(msg)
+        if gm is None or not any(c == GAIN_MARGIN for _, c in alone):
+            msg = "The region stays empty for every gamma scale up to 2^30; check the problem."
+            raise ControlError(msg)
+        # the gain-margin floor is not scaled by gamma: no relaxation of the gammas helps
+        return _gain_margin_empty(prep, kp_lo, kp_hi, gm, criterion, alone)
     tau_best, ok = _shared_min_tau(lines, grid, tau_hi / 2.0, tau_hi, gm, 12)
     feasible_idx = np.flatnonzero(ok)
     x_best = float(grid[feasible_idx[feasible_idx.size // 2]])

@@ -92,6 +92,7 @@ __all__ = [
     "CONTROLLER_PARAMETERS",
     "CRITERIA",
     "DEFAULT_CONSTRAINTS",
+    "MIN_USEFUL_CROSSOVER",
     "VERIFY_RTOL",
     "DiscreteCheck",
     "LoopCurve",
@@ -122,6 +123,11 @@ CRITERIA: tuple[str, ...] = ("max_ki", "max_ki_gain_margin", "center")
 DEFAULT_CONSTRAINTS: tuple[str, ...] = ("S:1.4",)
 #: Relative tolerance of the verification: a norm passes if ``<= gamma (1 + VERIFY_RTOL)``.
 VERIFY_RTOL = 1e-6
+#: Gain crossover [rad/s] below which applicable gains carry a warning: a velocity step then
+#: settles in more than ~4 / 0.5 = 8 s (the demo's whole closed-loop test); constraints such as
+#: ``S:1.01`` or a large gain-margin floor are met only by such vanishing gains. The demo's
+#: design (``S:1.4``) crosses over at about 2 rad/s.
+MIN_USEFUL_CROSSOVER = 0.5
 #: Controller-node parameter -> :class:`ControllerDesign` field (filter frequency 0 = filter off).
 #: The names of the ``velocity_controller`` node (``config/velocity_controller.yaml``).
 CONTROLLER_PARAMETERS: Mapping[str, str] = {
@@ -770,6 +776,12 @@ class TuningResult:
         Wall times [s] of the stages.
     problem : RegionProblem
         The problem solved (in the w-plane for discrete designs); not serialised.
+    crossover_frequency : float
+        Lowest gain crossover ``|L| = 1`` of the plants' loops at the gains [rad/s] (NaN for an
+        empty region).
+    warnings : tuple of str
+        Sentences about applicable gains of little use, e.g. a crossover below
+        :data:`MIN_USEFUL_CROSSOVER`.
     """
 
     kp: float
@@ -794,6 +806,8 @@ class TuningResult:
     fixed: dict[str, Any]
     timings: dict[str, float]
     problem: RegionProblem = field(repr=False, compare=False)
+    crossover_frequency: float = math.nan
+    warnings: tuple[str, ...] = ()
 
     def region_envelope(self, plant: int | None = None) -> dict[str, list[float | None]]:
         """``{'kp', 'ki_low', 'ki_high'}`` of the region (None where empty) for JSON/plots."""
@@ -880,6 +894,8 @@ class TuningResult:
                 None if opt.infeasibility is None else opt.infeasibility.to_dict()
             ),
             "region": region,
+            "crossover_frequency": _json_float(self.crossover_frequency),
+            "warnings": list(self.warnings),
             "timings": dict(self.timings),
         }
 
@@ -1307,7 +1323,7 @@ def tune(
     t_region = time.perf_counter()
     verified = verification is not None and verification.feasible
     reason = _reason(optimum_p, verification_p, checks)
-    return TuningResult(
+    result = TuningResult(
         kp=float(optimum.kp),
         ki=float(optimum.ki),
         feasible=bool(optimum.feasible),
@@ -1337,6 +1353,41 @@ def tune(
         },
         problem=problem,
     )
+    return _with_bandwidth_warning(result)
+
+
+def _with_bandwidth_warning(result: TuningResult) -> TuningResult:
+    """Add the crossover frequency and, below :data:`MIN_USEFUL_CROSSOVER`, a warning."""
+    if not result.feasible or not (math.isfinite(result.kp) and math.isfinite(result.ki)):
+        return result
+    wc = math.inf
+    for curve in loop_curves(result, n_points=20000):
+        mag = np.abs(curve.loop)
+        down = np.flatnonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))
+        if down.size == 0:
+            if mag.size and mag[0] < 1.0:  # below the grid: its first frequency bounds it
+                wc = min(wc, float(curve.omega[0]))
+            continue
+        i = int(down[0])  # log-linear interpolation of |L| = 1
+        lw = np.log(curve.omega[i:i + 2])
+        lm = np.log(mag[i:i + 2])
+        wc = min(wc, float(np.exp(lw[0] + (0.0 - lm[0]) * (lw[1] - lw[0]) / (lm[1] - lm[0]))))
+    if not math.isfinite(wc):
+        return result
+    warnings = ()
+    if wc < MIN_USEFUL_CROSSOVER:
+        floor = ""
+        ver = result.verification
+        if result.gain_margin_floor is not None and ver is not None and ver.margins:
+            floor = (f" with the gain margin floor {result.gain_margin_floor:g} (smallest gain "
+                     f"margin {min(m.gain_margin for m in ver.margins):.6g})")
+        warnings = (
+            f"The gains meet the constraints only with a useless bandwidth: crossover {wc:.6g} "
+            f"rad/s (below {MIN_USEFUL_CROSSOVER:g} rad/s, a velocity step settles in about "
+            f"{4.0 / wc:.3g} s), bound by {result.optimum.binding_constraint} on "
+            f"{result.optimum.binding_plant}{floor}.",
+        )
+    return dataclasses.replace(result, crossover_frequency=wc, warnings=warnings)
 
 
 def _reason(
@@ -1348,6 +1399,12 @@ def _reason(
         rep: InfeasibilityReport | None = opt.infeasibility
         if rep is None:
             return "The admissible region is empty."
+        if not math.isfinite(rep.best_gamma_scale):  # the gain-margin floor, not a gamma
+            return (
+                f"The admissible region is empty: the gain margin floor "
+                f"{opt.gain_margin_floor:g} alone admits no stabilising gains on "
+                f"{rep.emptying_plant}; relaxing the gammas cannot help."
+            )
         alone = ", ".join(f"{p} with {c}" for p, c in rep.individually_empty)
         gammas = ", ".join(f"{g:.6g}" for g in rep.best_gammas)
         text = (
