@@ -2443,7 +2443,7 @@ def _infeasible(
     gm: float | None,
     criterion: str,
 ) -> Optimum:
-    grid = _search_grid(kp_lo, kp_hi, 31)
+    grid = np.linspace(kp_lo, kp_hi, 31)
     alone = _individually_empty(lines, kp_lo, kp_hi, gm)
     # smallest feasible gamma scale: bracket by doubling, shared bisection, zoom over kp
     tau_hi = 1.0

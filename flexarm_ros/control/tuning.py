@@ -1361,7 +1361,7 @@ def _with_bandwidth_warning(result: TuningResult) -> TuningResult:
     if not result.feasible or not (math.isfinite(result.kp) and math.isfinite(result.ki)):
         return result
     wc = math.inf
-    for curve in loop_curves(result, n_points=20000):
+    for curve in loop_curves(result, n_points=8000):
         mag = np.abs(curve.loop)
         down = np.flatnonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))
         if down.size == 0:
