@@ -1,9 +1,10 @@
 # Per-node overrides used by `flexarm demo` (passed as a second --params-file after each node's
 # own config/<node>.yaml), and the demo's own settings (block flexarm_demo).
+# timing_mode and sample_rate are not set here: `flexarm demo` (lock_step, --real-time) and the
+# launch files pass one value of each to every node (flexarm_ros.io.loop_topics.graph_parameters).
 # SI units: m, rad, s, N m; Hz only where a name says so.
 plant_sim:
   ros__parameters:
-    timing_mode: lock_step          # the demo's default; `flexarm demo --real-time` overrides
     lock_step:
       timeout: 20.0                 # [s] wall time; a controller stalled on a busy machine costs
                                     # time, not a sample with the held command
@@ -17,7 +18,6 @@ velocity_controller:
     gains:                          # conservative starting gains (low bandwidth, stable on the
       p: 0.05                       # whole ROM family); the tuner replaces them
       i: 0.02                       # (Ms = 1.22 on every member of the ROM family)
-    reliable_sensors: true          # lock-step: every sample must reach the controller
     additive_input:
       synchronous: true             # the excitation of sample k is applied at sample k
       timeout: 10.0                 # [s] wall time (lock-step: waiting costs nothing)
@@ -31,7 +31,6 @@ velocity_controller:
                                     # recorder costs the lock-step loop time
 excitation:
   ros__parameters:
-    reliable_sensors: true          # lock-step: the excitation must see every sample
     lead_samples: 20                # values published 4 ms of sim time ahead: the controller
                                     # finds them buffered, so the excitation is off the loop's
                                     # critical path (plant_sim -> controller -> plant_sim); kept
@@ -47,9 +46,6 @@ excitation:
     rms: 0.5                        # [N m]
     periods: 4                      # averaged periods M
     transient_periods: 2
-frf_estimator:
-  ros__parameters:
-    reliable_inputs: true
 tuner:
   ros__parameters:
     constraints: ["S:1.4"]          # Ms = ||S||_inf < 1.4 on every measured plant (eq. 48)

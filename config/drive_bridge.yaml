@@ -13,10 +13,10 @@ drive_bridge:
     eds_file: ""                   # "" = the installed config/cia402_drive.eds
     mode: cst                      # cst: torque_cmd → 0x6071; csv: velocity_cmd → 0x60FF (drive's PI loop)
     sample_rate: 1000.0            # [Hz] SYNC / loop rate (1 kHz: 4 frames per cycle on a 1 Mbit/s bus)
-    timing_mode: real_time         # real_time (hardware) | lock_step (emulated drive only)
+    timing_mode: real_time         # real_time (hardware) | lock_step (emulated drive only);
+                                   # decides the loop topics' QoS (flexarm_ros.io.loop_topics)
     lock_step:
       timeout: 1.0                 # [s] wall time
-    reliable_sensors: false
     auto_enable: true              # go to Operation Enabled (with fault reset) at start-up
     scaling:
       counts_per_rev: 1048576.0    # 0x6064 counts per revolution (20-bit encoder)

@@ -6,6 +6,7 @@
 excitation:
   ros__parameters:
     sample_rate: 5000.0          # [Hz] must equal the plant's / drive's sample rate, read-only
+    timing_mode: real_time       # = the plant's (QoS of joint_states), read-only
     injection: torque            # torque (controller's additive torque, excitation/signal)
                                  # | velocity_setpoint (the controller's velocity_setpoint), read-only
     # --- design (changes take effect at the next ~/start) ---
@@ -23,7 +24,6 @@ excitation:
     # --- experiment ---
     periods: 10                  # averaged periods M
     transient_periods: 3         # periods played first and discarded by the estimator
-    reliable_sensors: false      # joint_states reliable (true with a lock-step plant_sim), read-only
     lead_samples: 1              # publish the value of sample k on receipt of sample k - lead
     publish_idle: true           # publish 0 for samples outside an experiment
     autostart: false             # start an experiment when the node starts (else ~/start)

@@ -12,7 +12,7 @@ frf_estimator:
     output_file: ""              # FRF file (.npz, flexarm_ros.io.frf_file) written when final / ~/save
     load_position: .nan          # [m] stored in the FRF file; NaN = ask load_position_node
     load_position_node: ""       # e.g. /plant_sim: its load_position parameter is read per measurement
-    reliable_inputs: true        # reliable subscriptions (plant_sim lock-step publishes reliable);
-                                 # false for best-effort publishers (plant_sim real_time default)
+    timing_mode: real_time       # = the plant's: reliable inputs in lock_step, best effort in
+                                 # real_time (flexarm_ros.io.loop_topics), read-only
     queue_depth: 1000            # history depth of the input subscriptions
     max_reorder: 200             # [samples] a sample is dropped once one this much later is complete

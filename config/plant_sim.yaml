@@ -3,8 +3,9 @@
 plant_sim:
   ros__parameters:
     sample_rate: 5000.0            # [Hz], the paper's EtherCAT loop rate
-    timing_mode: real_time         # real_time | lock_step
-    reliable_sensors: false
+    timing_mode: real_time         # real_time | lock_step; decides the loop topics' QoS
+                                   # (flexarm_ros.io.loop_topics: every node of the graph gets
+                                   # the same value from the launch files and flexarm demo)
     lock_step:
       timeout: 1.0                 # [s] wall time
     model:

@@ -14,9 +14,9 @@
 # (flexarm_ros.control.hinf_region) for a real design.
 velocity_controller:
   ros__parameters:
-    sample_rate: 5000.0              # [Hz] loop rate (the paper's 5 kHz), read-only
+    sample_rate: 5000.0              # [Hz] loop rate (the paper's 5 kHz) = the plant's, read-only
+    timing_mode: real_time           # = the plant's (QoS of the loop topics), read-only
     timer_rate: 0.0                  # [Hz] own update timer; 0 = event-driven on joint_states
-    reliable_sensors: false          # joint_states reliable (true with a lock-step plant_sim)
     gains:                           # names as ros2_controllers' pid_controller
       p: 0.15                        # kp [N m s/rad]
       i: 0.3                         # ki [N m/rad]

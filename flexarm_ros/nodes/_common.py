@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
@@ -21,11 +22,15 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
+from flexarm_ros.io.loop_topics import LOOP_TOPICS, QosSpec, TimingMode, loop_qos
+
 __all__ = [
     "MOTOR_JOINT",
     "command_qos",
-    "command_subscription_qos",
     "declare",
+    "declare_graph_parameters",
+    "loop_publisher",
+    "loop_subscription",
     "run_node",
     "sensor_qos",
     "spin_events",
@@ -59,15 +64,84 @@ def command_qos() -> QoSProfile:
     )
 
 
-def command_subscription_qos(lock_step: bool) -> QoSProfile:
-    """QoS of a plant's command subscription (``plant_sim``, ``drive_bridge``).
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The rclpy profile of a :class:`~flexarm_ros.io.loop_topics.QosSpec` (volatile, keep last)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+    )
 
-    Lock-step: :func:`command_qos` (reliable), so that a command lost in transport is repaired
-    by DDS instead of costing a ``lock_step.timeout`` and a sample with the held command (a
-    best-effort publisher does not connect). Real time: sensor-data best effort (the latest
-    command counts; connects to reliable and best-effort publishers).
+
+def declare_graph_parameters(node: Node, sample_rate: float = 5000.0) -> tuple[TimingMode, float]:
+    """Declare the two parameters every loop node shares with its graph (read-only).
+
+    ``timing_mode`` decides the QoS of the loop topics (:func:`flexarm_ros.io.loop_topics.loop_qos`)
+    and ``sample_rate`` the sample grid; the launch files and ``flexarm demo`` pass one value of
+    each to every node (:func:`flexarm_ros.io.loop_topics.graph_parameters`).
     """
-    return command_qos() if lock_step else qos_profile_sensor_data
+    mode = declare(node, "timing_mode", "real_time",
+                   "Timing mode of the graph: real_time or lock_step (the plant's; decides the "
+                   "QoS of the loop topics); read-only.", read_only=True)
+    rate = declare(node, "sample_rate", float(sample_rate),
+                   "Sample rate of the graph [Hz] (the plant's / drive's); read-only.",
+                   read_only=True, low=1.0, high=1e6)
+    return TimingMode.parse(mode), float(rate)
+
+
+def _incompatible_qos_warning(node: Node, topic: str, end: str, spec: QosSpec) -> Callable[[Any], None]:
+    """An incompatible-QoS event callback that warns once, naming topic and policies."""
+    warned = False
+
+    def callback(info: Any) -> None:  # noqa: ANN401 - rclpy's event info types
+        nonlocal warned
+        if warned:
+            return
+        warned = True
+        try:
+            policy = info.last_policy_kind.name
+        except AttributeError:
+            policy = str(getattr(info, "last_policy_kind", "?"))
+        name = node.resolve_topic_name(topic)
+        try:
+            others = (node.get_publishers_info_by_topic(name) if end == "subscription"
+                      else node.get_subscriptions_info_by_topic(name))
+            seen = sorted({
+                f"{i.node_name}: {'reliable' if i.qos_profile.reliability == ReliabilityPolicy.RELIABLE else 'best effort'}"
+                for i in others
+            })
+        except Exception:  # noqa: BLE001 - the graph query is informative only
+            seen = []
+        other = "publisher" if end == "subscription" else "subscription"
+        node.get_logger().warning(
+            f"incompatible QoS on {name!r}: this {end} is {spec.describe()} and a {other} "
+            f"does not match it (policy {policy}); {other}s seen: {', '.join(seen) or 'none'}. "
+            "Give every node of the graph the same timing_mode."
+        )
+
+    return callback
+
+
+def loop_publisher(node: Node, msg_type: Any, topic: str, timing_mode: TimingMode | str,
+                   *, depth: int | None = None) -> Any:
+    """A publisher of loop topic ``topic`` with the QoS of the rule, warning once on a mismatch."""
+    spec = loop_qos(LOOP_TOPICS[topic], timing_mode, "publisher", depth=depth)
+    events = PublisherEventCallbacks(
+        incompatible_qos=_incompatible_qos_warning(node, topic, "publisher", spec))
+    return node.create_publisher(msg_type, topic, qos_profile(spec), event_callbacks=events)
+
+
+def loop_subscription(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                      timing_mode: TimingMode | str, *, depth: int | None = None,
+                      role_of: str | None = None) -> Any:
+    """A subscription of loop topic ``topic`` (role of ``role_of``, default ``topic``) by the rule.
+
+    Warns once (naming topic and policies) when a publisher's QoS is incompatible.
+    """
+    spec = loop_qos(LOOP_TOPICS[role_of or topic], timing_mode, "subscriber", depth=depth)
+    events = SubscriptionEventCallbacks(
+        incompatible_qos=_incompatible_qos_warning(node, topic, "subscription", spec))
+    return node.create_subscription(msg_type, topic, callback, qos_profile(spec),
+                                    event_callbacks=events)
 
 
 def declare(

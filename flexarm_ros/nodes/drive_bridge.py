@@ -8,14 +8,16 @@ Topics (all relative, SI units, same layout, frames and QoS as ``plant_sim``)
 ``joint_states`` (sensor_msgs/JointState, published)
     ``motor_joint``: position [rad] (0x6064), velocity [rad/s] (0x606C), effort [N m] (0x6077,
     the torque the drive applied); one message per SYNC, published when the cycle's TPDOs
-    arrived. ``header.stamp``: ROS time of the SYNC (real time) or ``cycle / sample_rate``
-    (lock-step, with ``/clock``).
+    arrived. ``header.stamp``: on the sample grid, ``(k0 + cycle) / sample_rate``
+    (:class:`flexarm_ros.io.loop_topics.SyncGrid`: ``k0`` = the grid index of the first SYNC's
+    ROS time in real time, 0 in lock-step, with ``/clock``).
 ``accel`` (sensor_msgs/Imu, published when ``accel.object`` is set)
     ``linear_acceleration.y`` [m/s^2], frame ``arm_accelerometer``, covariance[0] = -1 of the
     unused blocks.
 ``torque_cmd`` (sensor_msgs/JointState, subscribed, CST mode)
     effort[0] = torque command [N m], stamped with the sample it answers. Best effort in real
-    time, reliable keep-last 10 in lock-step (as ``plant_sim``; also ``velocity_cmd``).
+    time, reliable keep-last 10 in lock-step (``flexarm_ros.io.loop_topics.loop_qos``, as
+    ``plant_sim``; also ``velocity_cmd``).
 ``velocity_cmd`` (sensor_msgs/JointState, subscribed, CSV mode)
     velocity[0] = velocity command [rad/s] for the drive's own PI loop.
 ``~/status`` (std_msgs/String, 2 Hz): JSON of drive state and counters.
@@ -67,13 +69,14 @@ from flexarm_ros.io.cia402 import (
     WatchdogConfig,
     parse_object_address,
 )
+from flexarm_ros.io.loop_topics import SyncGrid, TimingMode
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
-    command_subscription_qos,
     declare,
+    loop_publisher,
+    loop_subscription,
     run_node,
-    sensor_qos,
     stamp_to_ns,
 )
 
@@ -89,10 +92,11 @@ class DriveBridgeNode(Node):
         self.mode = DriveMode.parse(self._param("mode"))
         self.lock_step = self._param("timing_mode") == "lock_step"
         self.sample_rate = float(self._param("sample_rate"))
-        qos = sensor_qos(bool(self._param("reliable_sensors")) or self.lock_step)
-        self._pub_joint = self.create_publisher(JointState, "joint_states", qos)
+        timing = self._param("timing_mode")
+        self._grid = SyncGrid(self.sample_rate, TimingMode.parse(timing))
+        self._pub_joint = loop_publisher(self, JointState, "joint_states", timing)
         self._has_accel = bool(str(self._param("accel.object")).strip())
-        self._pub_accel = self.create_publisher(Imu, "accel", qos) if self._has_accel else None
+        self._pub_accel = loop_publisher(self, Imu, "accel", timing) if self._has_accel else None
         self._pub_status = self.create_publisher(String, "~/status", 10)
         faults_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
@@ -101,8 +105,7 @@ class DriveBridgeNode(Node):
         self._pub_faults = self.create_publisher(String, "~/faults", faults_qos)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
         self._command_topic = "torque_cmd" if self.mode is DriveMode.CST else "velocity_cmd"
-        self.create_subscription(JointState, self._command_topic, self._on_command,
-                                 command_subscription_qos(self.lock_step))
+        loop_subscription(self, JointState, self._command_topic, self._on_command, timing)
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self._started = False
@@ -157,7 +160,6 @@ class DriveBridgeNode(Node):
         declare(self, "timing_mode", "real_time", "real_time or lock_step (emulated drive only).", **ro)
         declare(self, "lock_step.timeout", 1.0, "Wall time to wait for a sample's command in lock-step [s].",
                 low=1e-4, high=3600.0)
-        declare(self, "reliable_sensors", False, "Publish sensor topics reliable (always so in lock-step).", **ro)
         declare(self, "auto_enable", True, "Request Operation Enabled (with fault reset) at start-up.", **ro)
         declare(self, "scaling.counts_per_rev", float(2**20), "Encoder counts of 0x6064 per revolution.", low=1.0, **ro)
         declare(self, "scaling.velocity_unit", 2.0 * math.pi / 2**20,
@@ -255,7 +257,7 @@ class DriveBridgeNode(Node):
     def _on_sample(self, sample: Sample) -> None:
         if self.lock_step and not self._started:
             return
-        ns = round(sample.cycle * 1e9 / self.sample_rate) if self.lock_step else sample.sync_time_ns
+        ns = self._grid.stamp_ns(sample.cycle, sample.sync_time_ns)
         stamp = self._joint_msg.header.stamp
         stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
         if self._pub_clock is not None:

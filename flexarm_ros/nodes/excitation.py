@@ -10,7 +10,8 @@ sample ``k0`` gives sample ``k`` the value ``design.sample(k - k0)`` for
 
 Topics (all relative, SI units)
 -------------------------------
-``joint_states`` (sensor_msgs/JointState, subscribed; best effort)
+``joint_states`` (sensor_msgs/JointState, subscribed; reliable in lock-step, best effort in real
+    time: :func:`flexarm_ros.io.loop_topics.loop_qos` of ``timing_mode``)
     Only ``header.stamp`` is used: it defines the sample index ``k``. Repeated stamps and stamps
     off the sample grid are counted and not used as new samples; a repeat of the last sample
     (plant_sim re-sends an unanswered sample 0 at start-up) publishes the values sent on its
@@ -76,7 +77,6 @@ from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
     ReliabilityPolicy,
-    qos_profile_sensor_data,
 )
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
@@ -84,7 +84,15 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
-from flexarm_ros.nodes._common import command_qos, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    command_qos,
+    declare,
+    declare_graph_parameters,
+    loop_publisher,
+    loop_subscription,
+    run_node,
+    stamp_to_ns,
+)
 
 __all__ = [
     "DESIGN_PARAMETERS",
@@ -94,7 +102,6 @@ __all__ = [
     "design_from_parameters",
     "design_qos",
     "main",
-    "signal_qos",
 ]
 
 #: ``name[0]`` of every ``excitation/signal`` message.
@@ -111,17 +118,6 @@ DESIGN_PARAMETERS = (
 )
 _SPACINGS = ("linear", "log", "odd", "random_odd")
 _PHASES = ("crest_factor", "schroeder", "random")
-
-
-def signal_qos() -> QoSProfile:
-    """QoS of ``excitation/signal``: reliable, keep last 1000 (compatible with ``command_qos()``).
-
-    The deep history keeps every value for a subscriber that falls behind for a moment (a
-    recorder, the estimator): a reliable keep-last writer overwrites unacknowledged samples.
-    """
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
-    )
 
 
 def design_qos() -> QoSProfile:
@@ -272,7 +268,7 @@ class ExcitationNode(Node):
 
         self._msg = JointState()
         self._msg.name = [EXCITATION_NAME]
-        self._pub_signal = self.create_publisher(JointState, "excitation/signal", signal_qos())
+        self._pub_signal = loop_publisher(self, JointState, "excitation/signal", self.timing_mode)
         self._pub_design = self.create_publisher(String, "excitation/design", design_qos())
         self._pub_setpoint = (
             self.create_publisher(Float64, "velocity_setpoint", command_qos())
@@ -280,12 +276,9 @@ class ExcitationNode(Node):
         )
         self._pub_status = self.create_publisher(String, "~/status", 10)
         # Reliable with a lock-step plant (every sample must be seen: the value of sample k is
-        # published on receipt of sample k - lead); best effort connects to any publisher.
-        self.create_subscription(
-            JointState, "joint_states", self._on_joint_states,
-            sensor_qos(True) if self.get_parameter("reliable_sensors").value
-            else qos_profile_sensor_data,
-        )
+        # published on receipt of sample k - lead); best effort in real time (loop_qos).
+        loop_subscription(self, JointState, "joint_states", self._on_joint_states,
+                          self.timing_mode)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -304,9 +297,7 @@ class ExcitationNode(Node):
     # ------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
         """Declare every parameter (SI units; frequencies in Hz only where the name says so)."""
-        declare(self, "sample_rate", 5000.0,
-                "Sample rate of the encoder stream [Hz] (stamps k/sample_rate); read-only.",
-                read_only=True, low=1.0, high=1e6)
+        self.timing_mode, _ = declare_graph_parameters(self)  # timing_mode, sample_rate
         declare(self, "injection", "torque",
                 "Injection point: 'torque' (additive controller output, excitation/signal) or "
                 "'velocity_setpoint' (controller reference); read-only.", read_only=True)
@@ -331,9 +322,6 @@ class ExcitationNode(Node):
                 low=1, high=1_000_000)
         declare(self, "transient_periods", 3, "Periods excited first and discarded.",
                 low=0, high=1_000_000)
-        declare(self, "reliable_sensors", False,
-                "Subscribe joint_states reliable (true with a lock-step plant_sim).",
-                read_only=True)
         declare(self, "lead_samples", 1,
                 "Publish the value of sample k on receipt of sample k - lead_samples (>= 0).",
                 low=0, high=100_000)

@@ -31,9 +31,9 @@ Topics (all relative)
 ---------------------
 ``joint_states`` (sensor_msgs/JointState), ``accel`` (sensor_msgs/Imu),
 ``excitation/signal`` (sensor_msgs/JointState), subscribed
-    Reliable keep-last ``queue_depth`` (``reliable_inputs: true``, matches plant_sim in
-    lock-step; a reliable subscription does not connect to a best-effort publisher) or
-    best effort.
+    Keep-last ``queue_depth``; reliability by ``timing_mode``
+    (:func:`flexarm_ros.io.loop_topics.loop_qos`): reliable in lock-step, best effort in real
+    time for the sensor topics (connects to plant_sim's best-effort real-time publishers).
 ``excitation/design`` (std_msgs/String, subscribed; reliable, transient local)
     The design JSON with the ``experiment`` block; a new run starts a new measurement.
 ``~/frf`` (std_msgs/Float64MultiArray, published after every completed averaged period from
@@ -85,7 +85,6 @@ from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
     ReliabilityPolicy,
-    qos_profile_sensor_data,
 )
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
@@ -94,7 +93,13 @@ from std_srvs.srv import Trigger
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import FrfEstimate, MultisineDesign, StreamingFrf
 from flexarm_ros.io.frf_file import save_frf
-from flexarm_ros.nodes._common import declare, run_node, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    declare,
+    declare_graph_parameters,
+    loop_subscription,
+    run_node,
+    stamp_to_ns,
+)
 from flexarm_ros.nodes.excitation import design_qos
 
 __all__ = [
@@ -215,17 +220,12 @@ class FrfEstimatorNode(Node):
             self._param_client = AsyncParameterClient(self, node)
 
         depth = int(self._param("queue_depth"))
-        qos = (
-            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                       reliability=ReliabilityPolicy.RELIABLE)
-            if bool(self._param("reliable_inputs"))
-            else QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                            reliability=qos_profile_sensor_data.reliability)
-        )
-        self.create_subscription(JointState, "joint_states", self._on_joint, qos)
+        timing = self.timing_mode
+        loop_subscription(self, JointState, "joint_states", self._on_joint, timing, depth=depth)
         if self.use_accel:
-            self.create_subscription(Imu, "accel", self._on_accel, qos)
-        self.create_subscription(JointState, "excitation/signal", self._on_signal, qos)
+            loop_subscription(self, Imu, "accel", self._on_accel, timing, depth=depth)
+        loop_subscription(self, JointState, "excitation/signal", self._on_signal, timing,
+                          depth=depth)
         self.create_subscription(String, "excitation/design", self._on_design, design_qos())
         self._pub_frf = self.create_publisher(Float64MultiArray, "~/frf", _latched())
         self._pub_summary = self.create_publisher(String, "~/summary", _latched())
@@ -269,9 +269,8 @@ class FrfEstimatorNode(Node):
                 "Node whose parameter load_position [m] is read at the start of each "
                 "measurement when load_position is NaN (e.g. /plant_sim); '' = none.",
                 read_only=True)
-        declare(self, "reliable_inputs", True,
-                "Subscribe the sensor and excitation topics reliable (lock-step) or best effort.",
-                read_only=True)
+        # timing_mode decides the QoS of the inputs (loop_qos); the rate is the design's
+        self.timing_mode, _ = declare_graph_parameters(self)
         declare(self, "queue_depth", 1000, "History depth of the input subscriptions.",
                 read_only=True, low=1, high=1_000_000)
         declare(self, "max_reorder", 200,

@@ -60,10 +60,10 @@ from flexarm_ros.model.rom import ActuatorModel
 from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
-    command_subscription_qos,
     declare,
+    loop_publisher,
+    loop_subscription,
     run_node,
-    sensor_qos,
     stamp_to_ns,
 )
 from flexarm_ros.sim.plant_simulator import GRAVITY, Measurement, PlantSimulator, Realism
@@ -79,13 +79,11 @@ class PlantSimNode(Node):
         self._declare_parameters()
         self.sim = self._build_simulator()
         self.lock_step = self.timing_mode == "lock_step"
-        qos = sensor_qos(self.get_parameter("reliable_sensors").value or self.lock_step)
-        self._pub_joint = self.create_publisher(JointState, "joint_states", qos)
-        self._pub_accel = self.create_publisher(Imu, "accel", qos)
+        self._pub_joint = loop_publisher(self, JointState, "joint_states", self.timing_mode)
+        self._pub_accel = loop_publisher(self, Imu, "accel", self.timing_mode)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
-        self.create_subscription(JointState, "torque_cmd", self._on_command,
-                                 command_subscription_qos(self.lock_step))
+        loop_subscription(self, JointState, "torque_cmd", self._on_command, self.timing_mode)
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self.commands_received = 0
@@ -132,8 +130,6 @@ class PlantSimNode(Node):
         if self.timing_mode not in ("real_time", "lock_step"):
             msg = f"Parameter 'timing_mode' must be 'real_time' or 'lock_step', got {self.timing_mode!r}."
             raise FlexarmError(msg)
-        declare(self, "reliable_sensors", False,
-                "Publish sensor topics reliable (always so in lock-step).", read_only=True)
         declare(self, "lock_step.timeout", 1.0,
                 "Wall time to wait for the command of a sample in lock-step [s].", low=1e-4, high=3600.0)
         declare(self, "model.arm_file", "",

@@ -10,9 +10,10 @@ Topics (all relative, SI units)
 -------------------------------
 ``joint_states`` (sensor_msgs/JointState, subscribed)
     velocity[0] = motor velocity [rad/s] (the feedback); ``header.stamp`` = time of the sample.
-    Best-effort subscription (connects to reliable and best-effort publishers), or reliable
-    with ``reliable_sensors`` (for lock-step: a best-effort reader may drop a sample under CPU
-    load, and the simulator then waits ``lock_step.timeout`` for a command that never comes).
+    QoS by ``timing_mode`` (:func:`flexarm_ros.io.loop_topics.loop_qos`): best effort in real
+    time (connects to reliable and best-effort publishers), reliable in lock-step (a best-effort
+    reader may drop a sample under CPU load, and the simulator then waits
+    ``lock_step.timeout`` for a command that never comes).
 ``velocity_setpoint`` (std_msgs/Float64, subscribed; reliable ``command_qos()``)
     Velocity set-point [rad/s], the latest value is used from the next sample on (used when
     ``reference.profile`` is ``"topic"``). Unstamped on purpose: a set-point is a level held
@@ -147,7 +148,16 @@ from flexarm_ros.control.velocity_controller import (
 )
 from flexarm_ros.errors import ConfigError, ControlError, FlexarmError
 from flexarm_ros.model.plant import Plant, load_plant
-from flexarm_ros.nodes._common import MOTOR_JOINT, command_qos, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.nodes._common import (
+    MOTOR_JOINT,
+    command_qos,
+    declare,
+    declare_graph_parameters,
+    loop_publisher,
+    loop_subscription,
+    run_node,
+    stamp_to_ns,
+)
 from flexarm_ros.sim.discrete import DiscretePlant
 
 if TYPE_CHECKING:
@@ -299,23 +309,20 @@ class VelocityControllerNode(Node):
         self._cmd.name = [MOTOR_JOINT]
         self._state = JointState()
         self._state.name = list(STATE_FIELDS)
-        self._pub_cmd = self.create_publisher(JointState, "torque_cmd", command_qos())
+        self._pub_cmd = loop_publisher(self, JointState, "torque_cmd", self.timing_mode)
         state_qos = QoSProfile(  # deep: a recorder may lag a few 100 ms behind a 5 kHz loop
             history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
         )
         self._pub_state = self.create_publisher(JointState, "~/state", state_qos)
         self._pub_status = self.create_publisher(String, "~/status", 10)
-        self.create_subscription(
-            JointState, "joint_states", self._on_joint_states,
-            sensor_qos(bool(self._param("reliable_sensors"))),
-        )
+        loop_subscription(self, JointState, "joint_states", self._on_joint_states,
+                          self.timing_mode)
         self.create_subscription(Float64, "velocity_setpoint", self._on_setpoint, command_qos())
         # Deep history: a synchronous source publishes values ahead of their samples (the
         # excitation's lead_samples, in a burst at its first sample); keep-last 10 would drop
         # all but the newest of a burst.
-        offset_sub = self.create_subscription(
-            JointState, "torque_offset", self._on_offset, sensor_qos(reliable=True)
-        )
+        offset_sub = loop_subscription(self, JointState, "torque_offset", self._on_offset,
+                                       self.timing_mode)
         # The resolved (remapped) name: count_publishers() does not apply remap rules.
         self._offset_topic = offset_sub.topic_name
 
@@ -339,12 +346,7 @@ class VelocityControllerNode(Node):
     # ------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
         """Declare every parameter (SI units; frequencies in rad/s unless named ``_rate``)."""
-        declare(self, "sample_rate", 5000.0,
-                "Loop rate [Hz]; controller sample time 1/sample_rate.",
-                read_only=True, low=1.0, high=1e6)
-        declare(self, "reliable_sensors", False,
-                "Subscribe joint_states reliably (lock-step); best effort otherwise.",
-                read_only=True)
+        self.timing_mode, _ = declare_graph_parameters(self)  # timing_mode, sample_rate
         declare(self, "timer_rate", 0.0,
                 "Own update timer [Hz] on the node's clock; 0 = event-driven on joint_states.",
                 read_only=True, low=0.0, high=1e6)
