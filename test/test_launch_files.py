@@ -149,27 +149,45 @@ def _resolve(value: object, arguments: dict[str, str]) -> object:
     return value
 
 
+def launch_nodes(
+    path: Path, monkeypatch: pytest.MonkeyPatch, **arguments: str
+) -> tuple[list[_Recorder], dict[str, tuple[list[str], dict[str, object]]]]:
+    """The launch description, and per node its parameter files and its (resolved) dict entries.
+
+    ``arguments`` are launch arguments (``sample_rate="2000.0"``); the others take their
+    defaults. Dict entries are flattened to dotted names, values as launch_ros passes them.
+    """
+    description = _load(path, ROOT, monkeypatch)
+    args = {a.args[0] if a.args else a.kwargs["name"]: str(a.kwargs["default_value"])
+            for a in description if type(a).__name__ == "DeclareLaunchArgument"}
+    assert set(arguments) <= set(args), f"{path.name} declares no argument {set(arguments) - set(args)}"
+    args.update(arguments)
+    out: dict[str, tuple[list[str], dict[str, object]]] = {}
+    for node in (a for a in description if isinstance(a, _Node)):
+        files: list[str] = []
+        values: dict[str, object] = {}
+        for entry in node.kwargs["parameters"]:
+            if isinstance(entry, str):
+                files.append(entry)
+            else:
+                values.update({k: _resolve(v, args) for k, v in _flatten(entry).items()})
+        out[node.kwargs["name"]] = (files, values)
+    return description, out
+
+
 def _node_parameters(
     path: Path, monkeypatch: pytest.MonkeyPatch, **arguments: str
 ) -> tuple[list[_Recorder], dict[str, dict[str, object]]]:
     """The launch description and the parameters each node starts with (files, then dicts)."""
     from flexarm_ros.model.arm import read_ros_parameters
 
-    description = _load(path, ROOT, monkeypatch)
-    args = {a.args[0] if a.args else a.kwargs["name"]: str(a.kwargs["default_value"])
-            for a in description if type(a).__name__ == "DeclareLaunchArgument"}
-    assert set(arguments) <= set(args), f"{path.name} declares no argument {set(arguments) - set(args)}"
-    args.update(arguments)
+    description, nodes = launch_nodes(path, monkeypatch, **arguments)
     out: dict[str, dict[str, object]] = {}
-    for node in (a for a in description if isinstance(a, _Node)):
-        name = node.kwargs["name"]
+    for name, (files, entries) in nodes.items():
         values: dict[str, object] = {}
-        for entry in node.kwargs["parameters"]:
-            if isinstance(entry, str):
-                values.update(_flatten(read_ros_parameters(entry, name)))
-            else:
-                values.update({k: _resolve(v, args) for k, v in _flatten(entry).items()})
-        out[name] = values
+        for f in files:
+            values.update(_flatten(read_ros_parameters(f, name)))
+        out[name] = {**values, **entries}
     return description, out
 
 

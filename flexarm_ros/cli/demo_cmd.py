@@ -32,6 +32,7 @@ from typing import Any
 from flexarm_ros.cli.graph import GraphError, NodeGraph, claim_domain, graph_env
 from flexarm_ros.cli.paths import default_config_path
 from flexarm_ros.errors import ConfigError, FlexarmError
+from flexarm_ros.io.loop_topics import graph_parameters
 from flexarm_ros.model.arm import read_ros_parameters
 
 __all__ = ["DemoError", "add_parser", "run"]
@@ -139,14 +140,17 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {}
     try:
         stages.begin("start nodes")
+        # one timing mode (hence one QoS rule) and one rate, the plant's, for every loop node
         timing = "real_time" if args.real_time else "lock_step"
-        graph.start("plant_sim", "-p", f"timing_mode:={timing}",
-                    "-p", f"load_position:={positions[0]}")
-        graph.start("velocity_controller", "-r", "torque_offset:=excitation/signal")
+        rate = read_ros_parameters(config_dir / "plant_sim.yaml", "plant_sim").get("sample_rate")
+        loop_args = [arg for name, value in graph_parameters(timing, rate).items()
+                     for arg in ("-p", f"{name}:={value}")]
+        graph.start("plant_sim", *loop_args, "-p", f"load_position:={positions[0]}")
+        graph.start("velocity_controller", *loop_args, "-r", "torque_offset:=excitation/signal")
         # (All at the same priority: readers of the lock-step samples run at a lower one, the
         # loop outran them by more than their 1000-sample histories and samples were lost.)
-        graph.start("excitation")
-        graph.start("frf_estimator")
+        graph.start("excitation", *loop_args)
+        graph.start("frf_estimator", *loop_args)
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
         from flexarm_ros.cli._demo_ros import Orchestrator
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Literal
 
 from flexarm_ros.errors import ConfigError
@@ -164,14 +165,17 @@ GRAPH_PARAMETERS = ("timing_mode", "sample_rate")
 LOOP_NODES = ("plant_sim", "drive_bridge", "velocity_controller", "excitation", "frf_estimator")
 
 
-def graph_parameters(timing_mode: TimingMode | str, sample_rate: float) -> dict[str, object]:
+def graph_parameters(timing_mode: TimingMode | str, sample_rate: object) -> dict[str, object]:
     """The parameters that every loop node of one graph gets with the same value.
 
     The launch files pass this dict to every node and ``flexarm demo`` passes it as ``-p``
     arguments, so the nodes of one graph cannot disagree on timing mode (hence QoS) or rate.
     """
     mode = TimingMode.parse(timing_mode)
-    rate = float(sample_rate)
+    try:
+        rate = float(sample_rate)
+    except (TypeError, ValueError):
+        rate = float("nan")
     if not rate > 0.0:
         msg = f"The graph's sample_rate must be > 0 Hz, got {sample_rate!r}."
         raise ConfigError(msg)
@@ -179,8 +183,15 @@ def graph_parameters(timing_mode: TimingMode | str, sample_rate: float) -> dict[
 
 
 def sample_stamp_ns(k: int, sample_rate: float) -> int:
-    """Stamp of sample ``k`` [ns]: ``round(k * 1e9 / sample_rate)``."""
-    return round(int(k) * 1e9 / float(sample_rate))
+    """Stamp of sample ``k`` [ns]: ``round(k * 1e9 / sample_rate)`` in exact arithmetic.
+
+    Exact also for the indices of wall-clock stamps (``k`` ~ 1e12 at 1 kHz), where the float
+    product ``k * 1e9`` (~1e21) is off by up to 2**17 ns.
+    """
+    period = 1e9 / float(sample_rate)
+    if period.is_integer():
+        return int(k) * int(period)
+    return round(Fraction(int(k)) * 1_000_000_000 / Fraction(float(sample_rate)))
 
 
 @dataclass
@@ -195,12 +206,24 @@ class SyncGrid:
     sample_rate: float
     timing_mode: TimingMode = TimingMode.REAL_TIME
     k0: int | None = None
+    last_cycle: int | None = None
+    repeated: int = 0  # samples dropped: a second answer labelled with a cycle already stamped
 
-    def stamp_ns(self, cycle: int, sync_time_ns: int) -> int:
-        """Grid stamp [ns] of SYNC ``cycle`` sent at clock time ``sync_time_ns``."""
+    def stamp_ns(self, cycle: int, sync_time_ns: int) -> int | None:
+        """Grid stamp [ns] of SYNC ``cycle`` sent at clock time ``sync_time_ns``.
+
+        None (counted in :attr:`repeated`) for a cycle not after the last one stamped: a real
+        time drive whose answer came late delivers two samples within one SYNC period, and a
+        sample index must not be published twice.
+        """
+        cycle = int(cycle)
+        if self.last_cycle is not None and cycle <= self.last_cycle:
+            self.repeated += 1
+            return None
+        self.last_cycle = cycle
         if self.k0 is None:
             if TimingMode.parse(self.timing_mode) is TimingMode.LOCK_STEP:
                 self.k0 = 0
             else:
-                self.k0 = round(int(sync_time_ns) * 1e-9 * self.sample_rate) - int(cycle)
-        return sample_stamp_ns(self.k0 + int(cycle), self.sample_rate)
+                self.k0 = round(int(sync_time_ns) * 1e-9 * self.sample_rate) - cycle
+        return sample_stamp_ns(self.k0 + cycle, self.sample_rate)

@@ -258,6 +258,8 @@ class DriveBridgeNode(Node):
         if self.lock_step and not self._started:
             return
         ns = self._grid.stamp_ns(sample.cycle, sample.sync_time_ns)
+        if ns is None:
+            return  # a second answer within one cycle (counted: status repeated_cycles)
         stamp = self._joint_msg.header.stamp
         stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
         if self._pub_clock is not None:
@@ -339,6 +341,7 @@ class DriveBridgeNode(Node):
                 "timing_mode": "lock_step" if self.lock_step else "real_time",
                 "lock_step_timeouts": self.lock_step_timeouts,
                 "stale_commands": self.stale_commands,
+                "repeated_cycles": self._grid.repeated,
                 "started": self._started or not self.lock_step,
             }
         )

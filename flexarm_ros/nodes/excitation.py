@@ -84,6 +84,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
+from flexarm_ros.io.loop_topics import sample_stamp_ns
 from flexarm_ros.nodes._common import (
     command_qos,
     declare,
@@ -517,7 +518,7 @@ class ExcitationNode(Node):
         """``excitation/signal`` of sample j: stamp j T, the value, its experiment index n."""
         msg_out = self._msg
         s = msg_out.header.stamp
-        s.sec, s.nanosec = divmod(round(j * 1e9 / self.sample_rate), 1_000_000_000)
+        s.sec, s.nanosec = divmod(sample_stamp_ns(j, self.sample_rate), 1_000_000_000)
         msg_out.effort = [value]
         msg_out.position = [] if n is None else [n]
         self._pub_signal.publish(msg_out)
