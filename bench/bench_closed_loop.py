@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python bench/bench_closed_loop.py [--duration S] [--repeats R] [--no-state]``.
 
 Closed loop: ``plant_sim`` (``timing_mode:=lock_step``, quantisation off) and
-``velocity_controller`` (event-driven, ``reliable_sensors:=true``, built-in step reference) as
+``velocity_controller`` (event-driven, ``timing_mode:=lock_step``, built-in step reference) as
 two processes; every step is one round trip ``joint_states`` (+ ``accel``, ``/clock``) ->
 controller -> ``torque_cmd`` (+ ``~/state`` unless ``--no-state``). The rate is read from
 ``plant_sim``'s ``~/status`` step counter (2 Hz) over a window of ``--duration`` seconds after
@@ -12,7 +12,7 @@ a warm-up, so this process adds no load to the loop itself.
 Baseline, measured in the same run: a raw rclpy ping-pong between two processes of this script
 with the loop's QoS and executor: ping = sensor_msgs/JointState published reliable keep-last 10
 (``joint_states`` in lock-step) to a reliable subscriber (the controller's with
-``reliable_sensors``), pong = JointState published reliable keep-last 10 (``command_qos()``) to
+``timing_mode:=lock_step``), pong = JointState published reliable keep-last 10 (``command_qos()``) to
 a best-effort subscriber (plant_sim's ``torque_cmd``), both processes spun by ``rclpy.spin`` (a
 SingleThreadedExecutor, as both nodes' ``main``).
 Ping-pong and closed loop alternate (A B A B) so that drifting machine load shows.
@@ -184,7 +184,7 @@ def closed_loop(env: dict[str, str], duration: float, *, state: bool) -> dict[st
     controller = subprocess.Popen(  # noqa: S603
         [sys.executable, "-m", "flexarm_ros.nodes.velocity_controller", "--ros-args",
          "--params-file", str(config / "velocity_controller.yaml"),
-         "-p", "reliable_sensors:=true",
+         "-p", "timing_mode:=lock_step",
          "-p", "reference.profile:=step", "-p", "reference.amplitude:=10.0",
          "-p", f"state.publish_every:={1 if state else 0}"],
         env=env, cwd=ROOT, stderr=subprocess.DEVNULL)

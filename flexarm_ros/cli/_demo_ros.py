@@ -39,9 +39,11 @@ _STATUS = {
 class Orchestrator:
     """Drive the demo's node graph over ROS interfaces."""
 
-    def __init__(self, graph: NodeGraph, stages: Any) -> None:  # noqa: ANN401
+    def __init__(self, graph: NodeGraph, stages: Any, *,  # noqa: ANN401
+                 synchronous: bool = True) -> None:
         self.graph = graph
         self.stages = stages
+        self.synchronous = synchronous  # the controller applies the value stamped per sample
         # No rclpy signal handler: Ctrl-C must raise KeyboardInterrupt in the demo (which then
         # stops the recorder over its service), not shut the context down under it.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -141,8 +143,9 @@ class Orchestrator:
         # The controller applies the excitation's values sample by sample only once it receives
         # them (at start-up the DDS graph can lag behind the data): wait for that before the
         # first experiment.
-        self.wait(lambda: int(self.status.get("velocity_controller", {}).get(
-            "additive_applied", 0)) > 0, timeout, "the controller to receive the excitation")
+        if self.synchronous:  # (otherwise it applies the latest value, whenever that came)
+            self.wait(lambda: int(self.status.get("velocity_controller", {}).get(
+                "additive_applied", 0)) > 0, timeout, "the controller to receive the excitation")
         self.stages.say("all nodes are up; the simulation runs")
 
     def set_load_position(self, position: float) -> None:

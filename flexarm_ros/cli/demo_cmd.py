@@ -146,7 +146,13 @@ def run(args: argparse.Namespace) -> int:
         loop_args = [arg for name, value in graph_parameters(timing, rate).items()
                      for arg in ("-p", f"{name}:={value}")]
         graph.start("plant_sim", *loop_args, "-p", f"load_position:={positions[0]}")
-        graph.start("velocity_controller", *loop_args, "-r", "torque_offset:=excitation/signal")
+        # In real time plant_sim publishes the samples in bursts (a timer cannot fire at 5 kHz):
+        # the excitation's values, sent lead_samples ahead on receipt of a sample, reach the
+        # controller after the later samples of a burst, so it applies the latest value (the
+        # estimator divides by the measured torque, so the FRF does not depend on which).
+        sync = [] if timing == "lock_step" else ["-p", "additive_input.synchronous:=false"]
+        graph.start("velocity_controller", *loop_args, *sync,
+                    "-r", "torque_offset:=excitation/signal")
         # (All at the same priority: readers of the lock-step samples run at a lower one, the
         # loop outran them by more than their 1000-sample histories and samples were lost.)
         graph.start("excitation", *loop_args)
@@ -154,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
-        orchestrator = Orchestrator(graph, stages)
+        orchestrator = Orchestrator(graph, stages, synchronous=not sync)
         orchestrator.wait_ready(timeout=float(settings.get("start_timeout", 60.0)))
         summary = orchestrator.run_workflow(out, positions, settings)
         stages.begin("stop nodes")

@@ -122,17 +122,18 @@ def _start_bridge(procs: Processes, port: int) -> None:
 
 def _start_identification_nodes(procs: Processes, out_file: Path) -> None:
     procs.start(node_command(
-        "frf_estimator", *params(output_file=str(out_file), load_position=0.19),
+        "frf_estimator", *params(output_file=str(out_file), load_position=0.19,
+                                 timing_mode="lock_step"),
         *TO_SIGNAL, params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
     procs.start(node_command(
         "excitation",
         *params(sample_rate=FS, period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
-                band_hz=BAND_HZ, rms=0.5, reliable_sensors=True, lead_samples=1),
+                band_hz=BAND_HZ, rms=0.5, timing_mode="lock_step", lead_samples=1),
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
         *params(sample_rate=FS, gains__p=KP, gains__i=0.0, lowpass__frequency=2000.0,
-                reliable_sensors=True, additive_input__synchronous=True,
+                timing_mode="lock_step", additive_input__synchronous=True,
                 additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
 
@@ -341,7 +342,7 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
     procs.start(node_command(
         "velocity_controller",
         *params(sample_rate=FS, gains__p=STEP_KP, gains__i=STEP_KI, notch__frequency=0.0,
-                lowpass__frequency=0.0, reliable_sensors=True, watchdog__timeout=0.0,
+                lowpass__frequency=0.0, timing_mode="lock_step", watchdog__timeout=0.0,
                 reference__profile="step", reference__step_time=1e6,
                 reference__amplitude=STEP_AMPLITUDE),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")

@@ -159,16 +159,17 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
         return json.loads(records[-1][1].data) if records else {}
 
     procs.start(node_command(
-        "frf_estimator", *params(output_file=str(out_file), load_position_node="/plant_sim"),
+        "frf_estimator", *params(output_file=str(out_file), load_position_node="/plant_sim",
+                                 timing_mode="lock_step"),
         *TO_SIGNAL, params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
     procs.start(node_command(
         "excitation",
         *params(period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
-                band_hz="[5.0,500.0]", rms=0.5, reliable_sensors=True),
+                band_hz="[5.0,500.0]", rms=0.5, timing_mode="lock_step"),
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
-        *params(gains__p=KP, gains__i=0.0, additive_input__synchronous=True, reliable_sensors=True,
+        *params(gains__p=KP, gains__i=0.0, additive_input__synchronous=True, timing_mode="lock_step",
                 additive_input__timeout=2.0, watchdog__timeout=0.0, state__publish_every=0),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
     # Every topic of the loop reliable, and timeouts long against a stall of a process on a
@@ -381,7 +382,8 @@ def test_nan_and_dropped_samples_fail_the_measurement_instead_of_a_wrong_frf(
     summaries = probe.record("/frf_estimator/summary", String, _qos(100, latched=True))
     fake = _FakeLoop(probe)
     procs.start(node_command(
-        "frf_estimator", *params(output_file=str(out_file), load_position=0.2, max_reorder=20),
+        "frf_estimator", *params(output_file=str(out_file), load_position=0.2, max_reorder=20,
+                                 timing_mode="lock_step"),
         params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
     probe.wait_for_endpoints(subscribers={"/joint_states": 1, "/accel": 1,
                                           "/excitation/signal": 1, "/excitation/design": 1})

@@ -106,7 +106,7 @@ def _qos(*, latched: bool = False, depth: int = 10_000) -> Any:
 def _start(procs: Processes, *, controller: dict[str, object] | None = None,
            tuner: dict[str, object] | None = None) -> None:
     procs.start(node_command("velocity_controller",
-                             *params(reliable_sensors=True, **(controller or {})),
+                             *params(timing_mode="lock_step", **(controller or {})),
                              params_file=CONTROLLER_CONFIG), "velocity_controller")
     procs.start(node_command("tuner", *params(**(tuner or {})), params_file=TUNER_CONFIG),
                 "tuner")

@@ -128,7 +128,7 @@ def _reliable(depth: int = 10_000) -> Any:
 
 def _start_controller(procs: Processes, **values: object) -> None:
     """Start the node with the YAML, ``joint_states`` reliable (lock-step) and ``values``."""
-    values = {"reliable_sensors": True, **values}
+    values = {"timing_mode": "lock_step", **values}
     procs.start(node_command(NODE, *params(**values), params_file=CONFIG), NODE)
 
 
