@@ -14,7 +14,8 @@ One graph, one timing mode and one rate: ``timing_mode`` and ``sample_rate`` (de
 ``plant_sim.yaml``) are passed to every loop node (``flexarm_ros.io.loop_topics.LOOP_NODES``),
 which derive the QoS of the loop topics from the timing mode, so no pair of them is unmatched.
 The controller publishes ``~/state`` every sample, so that a bag recorded from this graph holds
-the closed-loop tests for ``flexarm analyze``. When plant_sim exits the whole launch is shut
+the closed-loop tests for ``flexarm analyze``, and applies the excitation sample-synchronously in
+lock-step only (in real time plant_sim publishes samples in bursts; as ``flexarm demo``). When plant_sim exits the whole launch is shut
 down: without its plant the loop has nothing to control (the reason is logged).
 """
 
@@ -25,7 +26,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
@@ -56,7 +57,13 @@ def generate_launch_description() -> LaunchDescription:
     ]
     graph = {"timing_mode": LaunchConfiguration("timing_mode"),
              "sample_rate": ParameterValue(LaunchConfiguration("sample_rate"), value_type=float)}
-    extra = {"velocity_controller": {"state": {"publish_every": 1}}, "recorder": {"output": bag}}
+    # in real time plant_sim publishes bursts of samples: the controller applies the latest
+    # excitation value instead of waiting for the one stamped with each sample (as flexarm demo)
+    synchronous = ParameterValue(PythonExpression(
+        ["'", LaunchConfiguration("timing_mode"), "' == 'lock_step'"]), value_type=bool)
+    extra = {"velocity_controller": {"state": {"publish_every": 1},
+                                     "additive_input": {"synchronous": synchronous}},
+             "recorder": {"output": bag}}
     nodes = {}
     for name in NODES:
         nodes[name] = Node(

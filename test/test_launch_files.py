@@ -51,6 +51,13 @@ class _Config:
         return f"$({self.name})"
 
 
+class _PythonExpression:
+    """Stand-in for launch.substitutions.PythonExpression."""
+
+    def __init__(self, parts: list[object]) -> None:
+        self.parts = parts
+
+
 class _ParameterValue:
     """Stand-in for launch_ros.parameter_descriptions.ParameterValue."""
 
@@ -71,6 +78,7 @@ def _load(path: Path, share: Path, monkeypatch: pytest.MonkeyPatch) -> list[_Rec
     events.Shutdown = type("Shutdown", (_Recorder,), {})  # type: ignore[attr-defined]
     subst = types.ModuleType("launch.substitutions")
     subst.LaunchConfiguration = _Config  # type: ignore[attr-defined]
+    subst.PythonExpression = _PythonExpression  # type: ignore[attr-defined]
     launch_ros = types.ModuleType("launch_ros")
     ros_actions = types.ModuleType("launch_ros.actions")
     ros_actions.Node = _Node  # type: ignore[attr-defined]
@@ -146,6 +154,10 @@ def _resolve(value: object, arguments: dict[str, str]) -> object:
         return value.value_type(inner) if value.value_type is not None else inner
     if isinstance(value, _Config):
         return yaml.safe_load(arguments[value.name])  # launch_ros parses substitutions as YAML
+    if isinstance(value, _PythonExpression):
+        text = "".join(arguments[p.name] if isinstance(p, _Config) else str(p)
+                       for p in value.parts)
+        return yaml.safe_load(str(eval(text)))  # noqa: S307 - the launch file's own expression
     return value
 
 
@@ -212,6 +224,13 @@ def test_launch_gives_every_loop_node_the_plants_rate_and_timing_mode(
             f"{path.name}: {name} runs at {nodes[name].get('sample_rate')!r} Hz, "
             f"{plant} at {plant_rate!r} Hz")
         assert nodes[name].get("timing_mode") == plant_mode, (path.name, name, nodes[name])
+    # the controller waits for the value stamped with each sample in lock-step only (the sim
+    # graph in lock-step: as the demo)
+    synchronous = nodes["velocity_controller"].get("additive_input.synchronous", False)
+    if plant_mode == "real_time":
+        assert synchronous is False
+    elif plant == "plant_sim":
+        assert synchronous is True
     # ... hence every loop topic's two ends agree on reliability or the reader is best effort
     from flexarm_ros.io.loop_topics import LOOP_TOPICS, loop_qos
 

@@ -19,7 +19,10 @@ Topics (all relative, SI units)
     controller's subscription matched, and the loop waits for them. When a
     sample arrives after the values up to it were due (the encoder ran ahead by more than
     ``lead_samples``), the values of the samples skipped are not published at all (counted as
-    ``late_samples``): they were not applied in time, and a gap tells the estimator so.
+    ``late_samples``): they were not applied in time, and a gap tells the estimator so. In
+    ``timing_mode: real_time`` they are published late (still counted): there the controller
+    applies the latest value (``additive_input.synchronous: false``), the estimator divides by
+    the measured torque, and the value is the reference of its sample all the same.
 ``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000)
     One message per encoder sample, stamped with that sample's stamp ``k T``: ``name =
     ['excitation']``, ``effort[0]`` = the excitation value [N m for ``torque``, rad/s for
@@ -84,7 +87,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
-from flexarm_ros.io.loop_topics import sample_stamp_ns
+from flexarm_ros.io.loop_topics import TimingMode, sample_stamp_ns
 from flexarm_ros.nodes._common import (
     command_qos,
     declare,
@@ -477,6 +480,10 @@ class ExcitationNode(Node):
         if self.state == "running" and self.start_index is None:
             self._begin(k if self.last_published is None else max(k, self.last_published + 1))
         first = k if self.last_published is None else max(k, self.last_published + 1)
+        if self.timing_mode is TimingMode.REAL_TIME and self.last_published is not None:
+            # real time: the controller applies the latest value, so a late value is still the
+            # reference of its sample for the estimator (which divides by the measured torque)
+            first = self.last_published + 1
         last = k + self.lead_samples
         new_period = False
         for j in range(first, last + 1):
