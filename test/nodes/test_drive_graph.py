@@ -133,9 +133,11 @@ def test_drive_graph_at_1_khz_closes_the_loop_and_measures_the_frf_on_its_grid(
         rom.output_index("motor_velocity"), 0]
     # (2 averaged periods: the variance has few degrees of freedom, hence the percentiles)
     z = np.abs(frf.frf[k] - truth) / np.sqrt(frf.variance[k])
-    z_wrong = np.abs(frf.frf[k] - wrong) / np.sqrt(frf.variance[k])
     assert np.median(z) < 2.0 and np.percentile(z, 90) < 4.0, np.percentile(z, [50, 90, 99])
-    assert np.median(z_wrong) > 10.0, np.percentile(z_wrong, [50, 90])
+    rel = np.abs(frf.frf[k] - truth) / np.abs(truth)
+    rel_wrong = np.abs(frf.frf[k] - wrong) / np.abs(wrong)
+    assert np.median(rel) < 0.03 and np.median(rel_wrong) > 0.2, (np.median(rel),
+                                                                  np.median(rel_wrong))
 
 
 def test_real_time_drive_stamps_lie_on_the_sample_grid_and_the_excitation_uses_them(
