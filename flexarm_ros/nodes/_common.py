@@ -88,7 +88,9 @@ def declare_graph_parameters(node: Node, sample_rate: float = 5000.0) -> tuple[T
     return TimingMode.parse(mode), float(rate)
 
 
-def _incompatible_qos_warning(node: Node, topic: str, end: str, spec: QosSpec) -> Callable[[Any], None]:
+def _incompatible_qos_warning(
+    node: Node, topic: str, end: str, spec: QosSpec
+) -> Callable[[Any], None]:
     """An incompatible-QoS event callback that warns once, naming topic and policies."""
     warned = False
 
@@ -105,8 +107,10 @@ def _incompatible_qos_warning(node: Node, topic: str, end: str, spec: QosSpec) -
         try:
             others = (node.get_publishers_info_by_topic(name) if end == "subscription"
                       else node.get_subscriptions_info_by_topic(name))
+            reliable = ReliabilityPolicy.RELIABLE
             seen = sorted({
-                f"{i.node_name}: {'reliable' if i.qos_profile.reliability == ReliabilityPolicy.RELIABLE else 'best effort'}"
+                f"{i.node_name}: "
+                f"{'reliable' if i.qos_profile.reliability == reliable else 'best effort'}"
                 for i in others
             })
         except Exception:  # noqa: BLE001 - the graph query is informative only
@@ -131,13 +135,12 @@ def loop_publisher(node: Node, msg_type: Any, topic: str, timing_mode: TimingMod
 
 
 def loop_subscription(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None],
-                      timing_mode: TimingMode | str, *, depth: int | None = None,
-                      role_of: str | None = None) -> Any:
-    """A subscription of loop topic ``topic`` (role of ``role_of``, default ``topic``) by the rule.
+                      timing_mode: TimingMode | str, *, depth: int | None = None) -> Any:
+    """A subscription of loop topic ``topic`` with the QoS of the rule.
 
     Warns once (naming topic and policies) when a publisher's QoS is incompatible.
     """
-    spec = loop_qos(LOOP_TOPICS[role_of or topic], timing_mode, "subscriber", depth=depth)
+    spec = loop_qos(LOOP_TOPICS[topic], timing_mode, "subscriber", depth=depth)
     events = SubscriptionEventCallbacks(
         incompatible_qos=_incompatible_qos_warning(node, topic, "subscription", spec))
     return node.create_subscription(msg_type, topic, callback, qos_profile(spec),
