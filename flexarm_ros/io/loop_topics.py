@@ -14,24 +14,24 @@ and of the timing mode only, never of a per-node switch:
 ============  ===================================  ==========================================
 role          lock-step (publisher / subscriber)   real time (publisher / subscriber)
 ============  ===================================  ==========================================
-sensor        reliable 1000 / reliable 1000        reliable 1000 / best effort 5
-                                                   (reliable 1000 for ``every_sample``)
+sensor        reliable 1000 / reliable 1000        best effort 5 / best effort 5
 command       reliable 10 / reliable 10            reliable 10 / best effort 5
 signal        reliable 1000 / reliable 1000        reliable 1000 / reliable 1000
 ============  ===================================  ==========================================
 
-Every publisher is reliable (keep last: a reliable keep-last writer never blocks, it overwrites
-what a stalled reader has not acknowledged, hence the deep history), and a reliable writer
-matches a reliable and a best-effort reader alike: so no pair of loop endpoints can be
-unmatched, whatever timing mode each node was given. Lock-step needs reliability from both sides
-(a sample lost in transport would cost a ``lock_step.timeout`` and a sample with the held
-command; the writer repairs it only for a reliable reader), so the subscribers are reliable
-there. In real time a sensor or command subscriber that uses the latest value (controller,
-excitation, plant) is best effort, as ``qos_profile_sensor_data``, and one that needs every sample
-(the FRF estimator: periodic averaging needs a gap-free record) asks for ``every_sample``.
-``excitation/signal`` is reliable on both ends in both modes. A subscriber may ask for a deeper
-history (``depth``): depth never breaks a match. An incompatible pair (a foreign best-effort
-publisher and a reliable reader of this package) is reported by the nodes as a warning.
+Lock-step needs reliability from both sides (a sample lost in transport would cost a
+``lock_step.timeout`` and a sample with the held command; the plant's writer repairs it only for a
+reliable reader), so both ends are reliable there. In real time the sensor streams are sensor
+data (best effort, REP 2003 / ``qos_profile_sensor_data``) and every sensor or command
+subscriber is best effort, which connects to a best-effort and to a reliable publisher alike.
+``excitation/signal`` is reliable in both modes on both ends (one publisher of this package).
+A subscriber may ask for a deeper history (``depth``): depth never breaks a match.
+
+Whatever timing mode a node is given, a subscriber of a real-time graph matches any publisher,
+and in a graph whose nodes all got the same mode every pair matches; the one unmatched pair left,
+a lock-step (reliable) reader of a real-time (best-effort) sensor writer, needs two nodes given
+different modes, which the launch files and the demo cannot do (they pass one value to all) and
+which the nodes report as an incompatible-QoS warning.
 
 Sample grid
 -----------
@@ -121,7 +121,6 @@ def loop_qos(
     end: Literal["publisher", "subscriber"],
     *,
     depth: int | None = None,
-    every_sample: bool = False,
 ) -> QosSpec:
     """QoS of one end of a loop topic (the table of the module docstring).
 
@@ -135,8 +134,6 @@ def loop_qos(
         Which end of the topic.
     depth : int, optional
         History depth instead of the rule's (a reader that buffers more); at least 1.
-    every_sample : bool
-        A subscriber that needs every sample also in real time (reliable).
 
     Returns
     -------
@@ -148,10 +145,10 @@ def loop_qos(
     if end not in ("publisher", "subscriber"):
         msg = f"end must be 'publisher' or 'subscriber', got {end!r}."
         raise ConfigError(msg)
-    reliable = (end == "publisher" or role is TopicRole.SIGNAL or every_sample
-                or mode is TimingMode.LOCK_STEP)
-    if reliable:
+    if role is TopicRole.SIGNAL or mode is TimingMode.LOCK_STEP:
         spec = QosSpec(reliable=True, depth=10 if role is TopicRole.COMMAND else _DEEP)
+    elif role is TopicRole.COMMAND and end == "publisher":
+        spec = QosSpec(reliable=True, depth=10)
     else:
         spec = QosSpec(reliable=False, depth=_SENSOR_DEPTH)
     if depth is not None:

@@ -135,14 +135,12 @@ def loop_publisher(node: Node, msg_type: Any, topic: str, timing_mode: TimingMod
 
 
 def loop_subscription(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None],
-                      timing_mode: TimingMode | str, *, depth: int | None = None,
-                      every_sample: bool = False) -> Any:
+                      timing_mode: TimingMode | str, *, depth: int | None = None) -> Any:
     """A subscription of loop topic ``topic`` with the QoS of the rule.
 
     Warns once (naming topic and policies) when a publisher's QoS is incompatible.
     """
-    spec = loop_qos(LOOP_TOPICS[topic], timing_mode, "subscriber", depth=depth,
-                    every_sample=every_sample)
+    spec = loop_qos(LOOP_TOPICS[topic], timing_mode, "subscriber", depth=depth)
     events = SubscriptionEventCallbacks(
         incompatible_qos=_incompatible_qos_warning(node, topic, "subscription", spec))
     return node.create_subscription(msg_type, topic, callback, qos_profile(spec),

@@ -31,9 +31,9 @@ Topics (all relative)
 ---------------------
 ``joint_states`` (sensor_msgs/JointState), ``accel`` (sensor_msgs/Imu),
 ``excitation/signal`` (sensor_msgs/JointState), subscribed
-    Reliable keep-last ``queue_depth`` in both timing modes
-    (:func:`flexarm_ros.io.loop_topics.loop_qos` with ``every_sample``: periodic averaging needs
-    a gap-free record; the plant's publishers are reliable in both modes).
+    Keep-last ``queue_depth``; reliability by ``timing_mode``
+    (:func:`flexarm_ros.io.loop_topics.loop_qos`): reliable in lock-step, best effort in real
+    time for the sensor topics (connects to plant_sim's best-effort real-time publishers).
 ``excitation/design`` (std_msgs/String, subscribed; reliable, transient local)
     The design JSON with the ``experiment`` block; a new run starts a new measurement.
 ``~/frf`` (std_msgs/Float64MultiArray, published after every completed averaged period from
@@ -221,11 +221,11 @@ class FrfEstimatorNode(Node):
 
         depth = int(self._param("queue_depth"))
         timing = self.timing_mode
-        every = {"depth": depth, "every_sample": True}  # periodic averaging: no gap
-        loop_subscription(self, JointState, "joint_states", self._on_joint, timing, **every)
+        loop_subscription(self, JointState, "joint_states", self._on_joint, timing, depth=depth)
         if self.use_accel:
-            loop_subscription(self, Imu, "accel", self._on_accel, timing, **every)
-        loop_subscription(self, JointState, "excitation/signal", self._on_signal, timing, **every)
+            loop_subscription(self, Imu, "accel", self._on_accel, timing, depth=depth)
+        loop_subscription(self, JointState, "excitation/signal", self._on_signal, timing,
+                          depth=depth)
         self.create_subscription(String, "excitation/design", self._on_design, design_qos())
         self._pub_frf = self.create_publisher(Float64MultiArray, "~/frf", _latched())
         self._pub_summary = self.create_publisher(String, "~/summary", _latched())

@@ -4,8 +4,8 @@ Topics (all relative, SI units)
 -------------------------------
 ``joint_states`` (sensor_msgs/JointState, published)
     ``motor_joint``: position [rad], velocity [rad/s], effort = torque applied over the previous
-    sample [N m]; ``header.stamp`` = simulated time of the sample. QoS: reliable keep-last 1000
-    (``flexarm_ros.io.loop_topics.loop_qos``: matches reliable and best-effort readers).
+    sample [N m]; ``header.stamp`` = simulated time of the sample. QoS: sensor data (best effort,
+    keep last 5) in real time, reliable keep-last 1000 in lock-step (``flexarm_ros.io.loop_topics``).
 ``accel`` (sensor_msgs/Imu, published)
     ``linear_acceleration.y`` = tangential acceleration at the accelerometer [m/s^2] (frame
     ``arm_accelerometer``: x radial, y tangential, z along the axis); orientation and angular

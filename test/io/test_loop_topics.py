@@ -38,15 +38,16 @@ def test_lock_step_is_reliable_on_both_ends_and_real_time_sensor_readers_are_bes
     for role in TopicRole:
         assert loop_qos(role, "lock_step", "publisher").reliable
         assert loop_qos(role, "lock_step", "subscriber").reliable
-    assert loop_qos("sensor", "real_time", "publisher").reliable  # matches any reader
+    assert not loop_qos("sensor", "real_time", "publisher").reliable
     assert not loop_qos("sensor", "real_time", "subscriber").reliable
-    assert loop_qos("sensor", "real_time", "subscriber", every_sample=True).reliable
     assert not loop_qos("command", "real_time", "subscriber").reliable
     assert loop_qos("sensor", "lock_step", "publisher").depth == 1000
     assert loop_qos("sensor", "real_time", "subscriber", depth=1000).depth == 1000
-    # whatever mode each end was given, every pair matches
-    for pub, sub, role in itertools.product(MODES, MODES, TopicRole):
-        assert _match(pub, sub, role)
+    # a real-time reader matches a publisher in either mode; the one mismatch left is a
+    # lock-step sensor reader of a real-time plant (reported by the nodes)
+    for pub, role in itertools.product(MODES, TopicRole):
+        assert _match(pub, TimingMode.REAL_TIME, role)
+    assert not _match(TimingMode.REAL_TIME, TimingMode.LOCK_STEP, TopicRole.SENSOR)
     assert LOOP_TOPICS["joint_states"] is TopicRole.SENSOR
 
 
