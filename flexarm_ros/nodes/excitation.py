@@ -10,7 +10,8 @@ sample ``k0`` gives sample ``k`` the value ``design.sample(k - k0)`` for
 
 Topics (all relative, SI units)
 -------------------------------
-``joint_states`` (sensor_msgs/JointState, subscribed; best effort)
+``joint_states`` (sensor_msgs/JointState, subscribed; reliable in lock-step, best effort in real
+    time: :func:`flexarm_ros.io.loop_topics.loop_qos` of ``timing_mode``)
     Only ``header.stamp`` is used: it defines the sample index ``k``. Repeated stamps and stamps
     off the sample grid are counted and not used as new samples; a repeat of the last sample
     (plant_sim re-sends an unanswered sample 0 at start-up) publishes the values sent on its
@@ -18,7 +19,10 @@ Topics (all relative, SI units)
     controller's subscription matched, and the loop waits for them. When a
     sample arrives after the values up to it were due (the encoder ran ahead by more than
     ``lead_samples``), the values of the samples skipped are not published at all (counted as
-    ``late_samples``): they were not applied in time, and a gap tells the estimator so.
+    ``late_samples``): they were not applied in time, and a gap tells the estimator so. In
+    ``timing_mode: real_time`` they are published late (still counted): there the controller
+    applies the latest value (``additive_input.synchronous: false``), the estimator divides by
+    the measured torque, and the value is the reference of its sample all the same.
 ``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000)
     One message per encoder sample, stamped with that sample's stamp ``k T``: ``name =
     ['excitation']``, ``effort[0]`` = the excitation value [N m for ``torque``, rad/s for
@@ -76,7 +80,6 @@ from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
     ReliabilityPolicy,
-    qos_profile_sensor_data,
 )
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
@@ -84,7 +87,16 @@ from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import MultisineDesign, design_multisine, select_lines
-from flexarm_ros.nodes._common import command_qos, declare, run_node, sensor_qos, stamp_to_ns
+from flexarm_ros.io.loop_topics import TimingMode, sample_stamp_ns
+from flexarm_ros.nodes._common import (
+    command_qos,
+    declare,
+    declare_graph_parameters,
+    loop_publisher,
+    loop_subscription,
+    run_node,
+    stamp_to_ns,
+)
 
 __all__ = [
     "DESIGN_PARAMETERS",
@@ -94,7 +106,6 @@ __all__ = [
     "design_from_parameters",
     "design_qos",
     "main",
-    "signal_qos",
 ]
 
 #: ``name[0]`` of every ``excitation/signal`` message.
@@ -111,17 +122,6 @@ DESIGN_PARAMETERS = (
 )
 _SPACINGS = ("linear", "log", "odd", "random_odd")
 _PHASES = ("crest_factor", "schroeder", "random")
-
-
-def signal_qos() -> QoSProfile:
-    """QoS of ``excitation/signal``: reliable, keep last 1000 (compatible with ``command_qos()``).
-
-    The deep history keeps every value for a subscriber that falls behind for a moment (a
-    recorder, the estimator): a reliable keep-last writer overwrites unacknowledged samples.
-    """
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
-    )
 
 
 def design_qos() -> QoSProfile:
@@ -272,7 +272,7 @@ class ExcitationNode(Node):
 
         self._msg = JointState()
         self._msg.name = [EXCITATION_NAME]
-        self._pub_signal = self.create_publisher(JointState, "excitation/signal", signal_qos())
+        self._pub_signal = loop_publisher(self, JointState, "excitation/signal", self.timing_mode)
         self._pub_design = self.create_publisher(String, "excitation/design", design_qos())
         self._pub_setpoint = (
             self.create_publisher(Float64, "velocity_setpoint", command_qos())
@@ -280,12 +280,9 @@ class ExcitationNode(Node):
         )
         self._pub_status = self.create_publisher(String, "~/status", 10)
         # Reliable with a lock-step plant (every sample must be seen: the value of sample k is
-        # published on receipt of sample k - lead); best effort connects to any publisher.
-        self.create_subscription(
-            JointState, "joint_states", self._on_joint_states,
-            sensor_qos(True) if self.get_parameter("reliable_sensors").value
-            else qos_profile_sensor_data,
-        )
+        # published on receipt of sample k - lead); best effort in real time (loop_qos).
+        loop_subscription(self, JointState, "joint_states", self._on_joint_states,
+                          self.timing_mode)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -304,9 +301,7 @@ class ExcitationNode(Node):
     # ------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
         """Declare every parameter (SI units; frequencies in Hz only where the name says so)."""
-        declare(self, "sample_rate", 5000.0,
-                "Sample rate of the encoder stream [Hz] (stamps k/sample_rate); read-only.",
-                read_only=True, low=1.0, high=1e6)
+        self.timing_mode, _ = declare_graph_parameters(self)  # timing_mode, sample_rate
         declare(self, "injection", "torque",
                 "Injection point: 'torque' (additive controller output, excitation/signal) or "
                 "'velocity_setpoint' (controller reference); read-only.", read_only=True)
@@ -331,9 +326,6 @@ class ExcitationNode(Node):
                 low=1, high=1_000_000)
         declare(self, "transient_periods", 3, "Periods excited first and discarded.",
                 low=0, high=1_000_000)
-        declare(self, "reliable_sensors", False,
-                "Subscribe joint_states reliable (true with a lock-step plant_sim).",
-                read_only=True)
         declare(self, "lead_samples", 1,
                 "Publish the value of sample k on receipt of sample k - lead_samples (>= 0).",
                 low=0, high=100_000)
@@ -488,6 +480,10 @@ class ExcitationNode(Node):
         if self.state == "running" and self.start_index is None:
             self._begin(k if self.last_published is None else max(k, self.last_published + 1))
         first = k if self.last_published is None else max(k, self.last_published + 1)
+        if self.timing_mode is TimingMode.REAL_TIME and self.last_published is not None:
+            # real time: the controller applies the latest value, so a late value is still the
+            # reference of its sample for the estimator (which divides by the measured torque)
+            first = self.last_published + 1
         last = k + self.lead_samples
         new_period = False
         for j in range(first, last + 1):
@@ -529,7 +525,7 @@ class ExcitationNode(Node):
         """``excitation/signal`` of sample j: stamp j T, the value, its experiment index n."""
         msg_out = self._msg
         s = msg_out.header.stamp
-        s.sec, s.nanosec = divmod(round(j * 1e9 / self.sample_rate), 1_000_000_000)
+        s.sec, s.nanosec = divmod(sample_stamp_ns(j, self.sample_rate), 1_000_000_000)
         msg_out.effort = [value]
         msg_out.position = [] if n is None else [n]
         self._pub_signal.publish(msg_out)

@@ -18,7 +18,7 @@ Topics (all relative, SI units)
 ``joint_states`` (sensor_msgs/JointState, published)
     ``motor_joint``: position [rad], velocity [rad/s], effort = torque applied over the previous
     sample [N m]; ``header.stamp`` = simulated time of the sample. QoS: sensor data (best effort,
-    keep last 5) in real time, reliable keep-last 1000 in lock-step or with ``reliable_sensors``.
+    keep last 5) in real time, reliable keep-last 1000 in lock-step (``flexarm_ros.io.loop_topics``).
 ``accel`` (sensor_msgs/Imu, published)
     ``linear_acceleration.y`` = tangential acceleration at the accelerometer [m/s^2] (frame
     ``arm_accelerometer``: x radial, y tangential, z along the axis); orientation and angular
@@ -82,10 +82,10 @@ from flexarm_ros.nodes._common import (
     ACCEL_FRAME,
     MOTOR_JOINT,
     clock_qos,
-    command_subscription_qos,
     declare,
+    loop_publisher,
+    loop_subscription,
     run_node,
-    sensor_qos,
     stamp_to_ns,
     warn_same_name,
 )
@@ -105,14 +105,12 @@ class PlantSimNode(Node):
         self._declare_parameters()
         self.sim = self._build_simulator()
         self.lock_step = self.timing_mode == "lock_step"
-        qos = sensor_qos(self.get_parameter("reliable_sensors").value or self.lock_step)
-        self._pub_joint = self.create_publisher(JointState, "joint_states", qos)
-        self._pub_accel = self.create_publisher(Imu, "accel", qos)
+        self._pub_joint = loop_publisher(self, JointState, "joint_states", self.timing_mode)
+        self._pub_accel = loop_publisher(self, Imu, "accel", self.timing_mode)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self._pub_clock = (self.create_publisher(Clock, "/clock", clock_qos()) if self.lock_step
                            else None)
-        self.create_subscription(JointState, "torque_cmd", self._on_command,
-                                 command_subscription_qos(self.lock_step))
+        loop_subscription(self, JointState, "torque_cmd", self._on_command, self.timing_mode)
         self.lock_step_timeouts = 0
         self.stale_commands = 0
         self.commands_received = 0
@@ -167,8 +165,6 @@ class PlantSimNode(Node):
         if self.timing_mode not in ("real_time", "lock_step"):
             msg = f"Parameter 'timing_mode' must be 'real_time' or 'lock_step', got {self.timing_mode!r}."
             raise FlexarmError(msg)
-        declare(self, "reliable_sensors", False,
-                "Publish sensor topics reliable (always so in lock-step).", read_only=True)
         declare(self, "lock_step.timeout", 1.0,
                 "Wall time to wait for the command of a sample in lock-step [s].", low=1e-4, high=3600.0)
         self.model_kind = declare(

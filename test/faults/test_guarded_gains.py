@@ -69,7 +69,7 @@ def test_set_points_beyond_the_motor_speed_limit_are_clamped_with_a_warning(
 ) -> None:
     state: list[tuple[float, Any]] = probe.record(f"/{NODE}/state", JointState, reliable())
     status: list[tuple[float, Any]] = probe.record(f"/{NODE}/status", String, reliable(100))
-    _started(procs, probe, reliable_sensors=True)
+    _started(procs, probe, timing_mode="lock_step")
     encoder = probe.publisher("/joint_states", JointState, reliable(100))
     setpoint = probe.publisher("/velocity_setpoint", Float64, reliable(10))
     probe.wait_matched(encoder)

@@ -45,7 +45,7 @@ def test_non_finite_feedback_stream_trips_the_watchdog_within_its_timeout(
                                                   reliable(100))
     # A large step reference: the controller output sits at its clamp, 14.4 N m.
     procs.start(node_command("velocity_controller",
-                             *params(reliable_sensors=True, reference__profile="step",
+                             *params(timing_mode="lock_step", reference__profile="step",
                                      reference__amplitude=1000.0, watchdog__timeout=timeout),
                              params_file=CONTROLLER_CONFIG), "velocity_controller")
     probe.wait_for_endpoints(publishers={"/torque_cmd": 1})

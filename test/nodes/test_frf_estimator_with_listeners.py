@@ -98,17 +98,18 @@ def test_online_frf_with_two_extra_full_rate_subscribers_equals_the_offline_frf(
         procs.start([sys.executable, str(ROOT / "test" / "nodes" / "loop_listener.py"),
                      f"loop_listener_{i}", SIGNAL[1:]], f"listener_{i}")
     procs.start(node_command(
-        "frf_estimator", *params(output_file=str(out_file), load_position=0.19),
+        "frf_estimator", *params(output_file=str(out_file), load_position=0.19,
+                                 timing_mode="lock_step"),
         *TO_SIGNAL, params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
     procs.start(node_command(
         "excitation",
         *params(period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
-                band_hz="[5.0,500.0]", rms=0.5, reliable_sensors=True),
+                band_hz="[5.0,500.0]", rms=0.5, timing_mode="lock_step"),
         *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
         *params(gains__p=0.4, gains__i=0.0, additive_input__synchronous=True,
-                reliable_sensors=True, additive_input__timeout=5.0, watchdog__timeout=0.0,
+                timing_mode="lock_step", additive_input__timeout=5.0, watchdog__timeout=0.0,
                 state__publish_every=0),
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
     procs.start(node_command(
@@ -182,7 +183,8 @@ def test_a_burst_of_a_whole_experiment_reaches_the_estimator_without_loss(
     }
     design_pub = probe.publisher("/excitation/design", String, _qos(1, latched=True))
     procs.start(node_command(
-        "frf_estimator", *params(output_file=str(out_file), load_position=0.2),
+        "frf_estimator", *params(output_file=str(out_file), load_position=0.2,
+                                 timing_mode="lock_step"),
         params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
     for pub in pubs.values():
         probe.wait_matched(pub)

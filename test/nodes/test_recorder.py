@@ -268,7 +268,12 @@ def test_recorder_stopped_for_half_a_second_loses_no_command(tmp_path):
     """The process of the recorder is stopped (SIGSTOP) for 0.5 s while ``torque_cmd`` flows at
     1 kHz with the graph's command QoS: the publisher's history must hold what the stalled
     reader has not acknowledged, and the recorder confirms that nothing is missing."""
-    from flexarm_ros.nodes._common import command_qos
+    from flexarm_ros.io.loop_topics import loop_qos
+    from flexarm_ros.nodes._common import qos_profile
+
+    # the QoS with which velocity_controller publishes torque_cmd (in either timing mode)
+    command = qos_profile(loop_qos("command", "lock_step", "publisher"))
+    assert command == qos_profile(loop_qos("command", "real_time", "publisher"))
 
     bag = tmp_path / "stall"
     proc = _start_recorder(bag, "torque_cmd")
@@ -280,7 +285,7 @@ def test_recorder_stopped_for_half_a_second_loses_no_command(tmp_path):
     try:
         node = rclpy.create_node("test_recorder_stall", context=context)
         executor.add_node(node)
-        pub = node.create_publisher(JointState, "torque_cmd", command_qos())
+        pub = node.create_publisher(JointState, "torque_cmd", command)
         node.create_subscription(String, "/recorder/status",
                                  lambda m: statuses.append(json.loads(m.data)), 100)
         assert _spin_until(executor, lambda: bool(statuses) and "/torque_cmd" in statuses[-1][
