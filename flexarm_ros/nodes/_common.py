@@ -19,7 +19,6 @@ from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
     ReliabilityPolicy,
-    qos_profile_sensor_data,
 )
 
 from flexarm_ros.io.loop_topics import LOOP_TOPICS, QosSpec, TimingMode, loop_qos
