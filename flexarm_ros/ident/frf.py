@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import scipy.stats
@@ -718,6 +718,13 @@ class StreamingFrf:
         Non-excited bins for the distortion level.
     min_input_snr : float
         Threshold of the LOW_INPUT_SNR flag (see :func:`estimate_frf`).
+    on_gap : {'raise', 'skip_period'}
+        What a gap in ``sample_index`` (dropped samples) does: raise (a lock-step record must be
+        gap-free), or drop the periods it touches and go on from the next period boundary
+        (real-time transport may lose samples; the excitation is periodic, so the periods
+        after the gap are as good as before). Dropped periods count as completed
+        (:attr:`periods_completed`, they took their time: a transient decays with time) and in
+        :attr:`periods_skipped`, never in the averages.
     """
 
     def __init__(
@@ -733,7 +740,12 @@ class StreamingFrf:
         use_reference: bool = False,
         detection_lines: ArrayLike | None = None,
         min_input_snr: float = 10.0,
+        on_gap: Literal["raise", "skip_period"] = "raise",
     ) -> None:
+        if on_gap not in ("raise", "skip_period"):
+            msg = f"on_gap must be 'raise' or 'skip_period', got {on_gap!r}."
+            raise IdentificationError(msg)
+        self.on_gap = on_gap
         grid = _grid(None, lines, period_samples, sample_rate, detection_lines)
         self.lines, self.period_samples, self.sample_rate, self.detection_lines, _ = grid
         self.transient_periods = _check_options(transient_periods, min_input_snr)
@@ -765,6 +777,7 @@ class StreamingFrf:
         transient_periods: int = 1,
         use_reference: bool = False,
         min_input_snr: float = 10.0,
+        on_gap: Literal["raise", "skip_period"] = "raise",
     ) -> StreamingFrf:
         """An estimator for the lines, period and sample rate of ``design``."""
         if not isinstance(design, MultisineDesign):
@@ -775,7 +788,7 @@ class StreamingFrf:
             sample_rate=design.sample_rate, n_outputs=n_outputs, output_names=output_names,
             input_name=design.signal_name, transient_periods=transient_periods,
             use_reference=use_reference, detection_lines=design.detection_lines,
-            min_input_snr=min_input_snr,
+            min_input_snr=min_input_snr, on_gap=on_gap,
         )
 
     # ------------------------------------------------------------------ state
@@ -791,6 +804,7 @@ class StreamingFrf:
         self._samples_seen = 0
         self._completed = 0
         self._used = 0
+        self._skipped = 0
         s, n_lines = 1 + self._p, self.lines.size
         self._shift: ComplexArray | None = None  # K: first used period's line spectra (S, L)
         self._ref_first: ComplexArray | None = None
@@ -810,6 +824,11 @@ class StreamingFrf:
     def periods_averaged(self) -> int:
         """Periods entering the averages (M)."""
         return self._used
+
+    @property
+    def periods_skipped(self) -> int:
+        """Periods dropped because samples of them were missing (``on_gap='skip_period'``)."""
+        return self._skipped
 
     @property
     def samples_seen(self) -> int:
@@ -900,6 +919,8 @@ class StreamingFrf:
             chain = idx if self._next_index is None else np.concatenate(
                 ([self._next_index - 1], idx)
             )
+            if self.on_gap == "skip_period" and np.any(np.diff(chain) > 1):
+                return self._push_around_gaps(block, idx, chain)
             _check_consecutive(chain, offset=self._samples_seen)
             self._next_index = int(idx[-1]) + 1
             if not self._aligned:
@@ -929,6 +950,36 @@ class StreamingFrf:
                 done += 1
         self._samples_seen += count
         return done
+
+    def _push_around_gaps(self, block: FloatArray, idx: IntArray, chain: IntArray) -> int:
+        """Push the gap-free runs of an indexed block; drop the periods each gap touches."""
+        offset = chain.size - idx.size  # 1 if the chain starts with the previous index
+        cuts = np.flatnonzero(np.diff(chain) > 1) + 1 - offset  # first index after each gap
+        done = 0
+        for start, stop in zip(np.r_[0, cuts], np.r_[cuts, idx.size], strict=True):
+            if start >= stop:
+                continue
+            if start in cuts:
+                self._restart_after_gap(int(idx[start]))
+            rows = block[:, start:stop]
+            r = rows[1 + self._p] if self.use_reference else None
+            done += self.push(rows[0], rows[1 : 1 + self._p], r,
+                              sample_index=idx[start:stop])
+        return done
+
+    def _restart_after_gap(self, first: int) -> None:
+        """Samples up to ``first`` (exclusive) after the last one pushed are missing."""
+        n = self.period_samples
+        if self._next_index is not None and self._aligned and self._skip == 0:
+            last = self._next_index - 1  # the last sample pushed
+            first_whole = -(-first // n)  # the first period that starts at or after ``first``
+            lost = first_whole - last // n - (1 if self._fill == 0 else 0)
+            self._completed += lost
+            self._skipped += lost
+        self._fill = 0
+        self._next_index = None
+        self._aligned = False  # the next push aligns to the next period boundary
+        self._skip = 0
 
     def _push_one(self, u: float, y: ArrayLike | float, r: ArrayLike | float | None) -> int:
         """Fast path of :meth:`push` for one sample without index (the per-sample node loop)."""

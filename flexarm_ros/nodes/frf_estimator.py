@@ -54,8 +54,13 @@ Topics (all relative)
 ``~/status`` (std_msgs/String, 2 Hz and on every change of state): JSON ``state``
     (``waiting`` | ``measuring`` | ``done`` | ``stopped`` | ``failed``), ``run``, ``error``
     (the reason of a failure or null), ``samples`` (pushed), ``periods_completed``,
-    ``periods_averaged``, ``periods_target``, ``dropped_samples`` (the first ten), ``buffered``,
-    ``received`` (messages per input topic), ``saved`` (last file written).
+    ``periods_averaged``, ``periods_target``, ``periods_skipped``, ``dropped_samples`` (the
+    first ten), ``buffered``, ``received`` (messages per input topic), ``saved`` (last file
+    written). Dropped samples: in lock-step the measurement fails (every sample is delivered
+    there, a gap is a fault); in real time (``timing_mode: real_time``, best-effort transport)
+    the periods a gap touches are left out of the averages and counted in ``periods_skipped``
+    (:class:`~flexarm_ros.ident.StreamingFrf` ``on_gap='skip_period'``), and the FRF is
+    saved if at least two periods remain (its metadata has ``periods_skipped`` too).
 
 Services
 --------
@@ -94,6 +99,7 @@ from std_srvs.srv import Trigger
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
 from flexarm_ros.ident import FrfEstimate, MultisineDesign, StreamingFrf
 from flexarm_ros.io.frf_file import save_frf
+from flexarm_ros.io.loop_topics import TimingMode
 from flexarm_ros.nodes._common import (
     declare,
     declare_graph_parameters,
@@ -424,6 +430,9 @@ class FrfEstimatorNode(Node):
             use_reference=self.reference == "excitation",
             detection_lines=self.design.detection_lines or None,
             min_input_snr=float(self._param("min_input_snr")),
+            # real time: transport may lose samples, so the periods a loss touches are dropped
+            # and the others averaged; lock-step delivers every sample, a gap is an error
+            on_gap="skip_period" if self.timing_mode is TimingMode.REAL_TIME else "raise",
         )
         self.estimate = None
         self.error = None
@@ -668,6 +677,8 @@ class FrfEstimatorNode(Node):
             "experiment": self.experiment,
             "first_sample": int(self.experiment["start_index"]),
             "periods_completed": self.frf.periods_completed,
+            "periods_skipped": self.frf.periods_skipped,
+            "dropped_samples": len(self._dropped),
             "signals": {
                 "input": f"{INPUT_NAME} [{INPUT_UNIT}]: joint_states effort[0] of sample "
                 f"k+{self._delay} (torque applied over [kT, (k+1)T))",
@@ -737,6 +748,7 @@ class FrfEstimatorNode(Node):
             "periods_completed": frf.periods_completed if frf else 0,
             "periods_averaged": frf.periods_averaged if frf else 0,
             "periods_target": self._target,
+            "periods_skipped": frf.periods_skipped if frf else 0,
             "dropped_samples": self._dropped[:10],
             "buffered": len(self._velocity),
             "received": self._received,

@@ -325,3 +325,47 @@ def test_too_few_periods_raise() -> None:
     stream.push(u[: 2 * N], y[: 2 * N].T)
     with pytest.raises(IdentificationError, match="at least 2 are needed"):
         stream.estimate()
+
+
+def test_real_time_gaps_drop_the_periods_they_touch_and_keep_the_others() -> None:
+    """``on_gap='skip_period'``: the FRF of a record with gaps is the FRF of its gap-free
+    periods (the batch estimate on those periods alone), and the lost periods are counted."""
+    r, u, y = _closed_loop()
+    noise = np.random.default_rng(9)
+    y = y + noise.standard_normal(y.shape) * np.array([[2e-3], [0.3]])
+    u = u + noise.standard_normal(u.shape) * 1e-3
+    n_total = u.size  # (TRANSIENT + PERIODS) periods
+    lost = np.zeros(n_total, dtype=bool)
+    lost[(TRANSIENT + 2) * N + 17 : (TRANSIENT + 2) * N + 20] = True  # 3 samples of period 2
+    lost[(TRANSIENT + 5) * N - 1 : (TRANSIENT + 6) * N + 1] = True  # end of 4, all 5, start of 6
+    keep = ~lost
+    index = np.arange(n_total)[keep]
+    stream = StreamingFrf.from_design(_design(), output_names=OUTPUTS,
+                                      transient_periods=TRANSIENT, use_reference=True,
+                                      on_gap="skip_period")
+    rng = np.random.default_rng(5)
+    pos = 0
+    while pos < index.size:  # blocks of random length, gaps inside and between blocks
+        k = int(rng.integers(1, 900))
+        sel = index[pos : pos + k]
+        stream.push(u[sel], y[:, sel], r[sel], sample_index=sel)
+        pos += k
+    # periods (after the transient) 2, 4, 5, 6 are touched by the gaps: 8 - 4 = 4 averaged
+    assert (stream.periods_skipped, stream.periods_averaged) == (4, 4)
+    assert stream.periods_completed == TRANSIENT + PERIODS
+    good = [0, 1, 3, 7]
+    sel = np.concatenate([np.arange((TRANSIENT + p) * N, (TRANSIENT + p + 1) * N) for p in good])
+    est = stream.estimate()
+    # the estimate equals the batch estimate on exactly those four (steady-state) periods
+    batch = estimate_frf(u[sel], y[:, sel], design=_design(), reference=r[sel],
+                         transient_periods=0, output_names=OUTPUTS)
+    assert est.periods == batch.periods == 4
+    np.testing.assert_allclose(est.frf, batch.frf, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(est.variance, batch.variance, rtol=1e-9, atol=0)
+    # the strict mode still refuses the same record
+    strict = StreamingFrf.from_design(_design(), output_names=OUTPUTS,
+                                      transient_periods=TRANSIENT, use_reference=True)
+    with pytest.raises(IdentificationError, match="3 sample\\(s\\) dropped"):
+        strict.push(u[keep], y[:, keep], r[keep], sample_index=index)
+    with pytest.raises(IdentificationError, match="on_gap must be"):
+        StreamingFrf.from_design(_design(), n_outputs=2, on_gap="ignore")
