@@ -230,14 +230,15 @@ def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path:
         while time.monotonic() < deadline and pid is None and proc.poll() is None:
             time.sleep(0.2)
             log = tmp_path / "logs" / "tuner.log"
-            if log.exists():
+            # the tuner runs from the start; the tuning begins when it loads the FRFs
+            if log.exists() and "~/load_frf: Plant set loaded" in log.read_text(errors="replace"):
                 listing = subprocess.run(["pgrep", "-f", "flexarm_ros.nodes.tuner"],
                                          capture_output=True, text=True, check=False)
                 pids = [int(p) for p in listing.stdout.split()]
                 if pids:
                     pid = max(pids)
         assert pid is not None, "the tuner never started"
-        time.sleep(1.5)  # it loads and fits the plant set, then serves ~/tune
+        time.sleep(0.3)  # the demo calls ~/tune right after ~/load_frf: kill it while tuning
         os.kill(pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=180.0)
     finally:

@@ -62,7 +62,7 @@ class Orchestrator:
         self.services = {
             key: self.node.create_client(Trigger, key)
             for key in ("/excitation/start", "/excitation/stop", "/frf_estimator/reset",
-                        "/tuner/tune", "/recorder/stop")
+                        "/tuner/load_frf", "/tuner/tune", "/recorder/stop")
         }
 
     # ----------------------------------------------------------------- plumbing
@@ -133,8 +133,6 @@ class Orchestrator:
                                                          "frf_estimator")),
                   timeout, "the nodes to report their status")
         for service in self.services:
-            if service.startswith("/tuner/"):
-                continue  # the tuner starts when the FRFs exist (its plant set is read-only)
             client = self.services[service]
             self.wait(lambda c=client: c.service_is_ready(), timeout, f"service {service}")
         self.wait(lambda: self.sim_time() > 0.0, timeout, "the simulation to run")
@@ -193,9 +191,12 @@ class Orchestrator:
         return frf_file
 
     def tune(self, frf_files: list[Path]) -> dict[str, Any]:
-        files = ", ".join(str(f) for f in frf_files)
-        self.graph.start("tuner", "-p", "plants.family:=false", "-p", f"plants.frf_files:=[{files}]")
-        self.stages.say(f"tuner started on {len(frf_files)} measured FRFs")
+        # The running tuner takes the measured FRFs: set its plants.frf_files, then ~/load_frf.
+        self.set_params("tuner", {"plants.frf_files": [str(f) for f in frf_files]})
+        response = self.trigger("/tuner/load_frf", timeout=120.0)
+        if not response.success:
+            raise DemoError(f"tuner/load_frf failed: {response.message}")
+        self.stages.say(f"tuner: {response.message}")
         self.tuner_result = None
         response = self.trigger("/tuner/tune", timeout=300.0)
         self.stages.say(f"tuner: {response.message}")

@@ -8,7 +8,8 @@ them over ROS interfaces only (parameters, services, topics):
 1. identification: for each load position of the design grid (``load_position`` set live on
    ``plant_sim``), a multisine experiment with the excitation at the torque input; the
    ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration;
-2. tuning: ``tuner/tune`` computes the H-infinity region for all measured FRFs (Ms < 1.4) and sets
+2. tuning: the ``tuner`` (running from the start, with no plant) takes the measured FRFs
+   (``plants.frf_files`` + ``tuner/load_frf``), then ``tuner/tune`` computes the H-infinity region for all measured FRFs (Ms < 1.4) and sets
    ``gains.p`` and ``gains.i`` on the controller in one atomic request;
 3. validation: a velocity step and a step input disturbance (the controller's built-in test
    signals) at the worst-case load position, recorded;
@@ -148,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
         graph.start("excitation")
         graph.start("frf_estimator")
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
+        # no plant until the FRFs are measured: the orchestrator sets plants.frf_files and
+        # calls ~/load_frf (one tuner process for the whole run)
+        graph.start("tuner", "-p", "plants.family:=false")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
         orchestrator = Orchestrator(graph, stages)

@@ -32,7 +32,10 @@ Output: a summary, or with ``--json`` the object of
 :meth:`flexarm_ros.control.tuning.TuningResult.to_dict` (keys ``kp``, ``ki``, ``feasible``,
 ``verified``, ``applicable``, ``reason``, ``norms`` (per plant and constraint: ``norm``,
 ``frequency`` [rad/s], ``ratio``), ``margins``, ``binding``, ``active``, ``infeasibility``,
-``region`` (envelope per kp), ``timings`` ...). ``--plot PNG`` draws the regions of each plant,
+``region`` (envelope per kp), ``peak_coverage`` (each binding or near-binding peak of an FRF
+plant: inside the measured band? resolved by its lines?), ``coverage_warnings``, ``timings``
+...). A peak that measured lines do not back is also printed as ``WARNING: ...`` on stderr.
+``--plot PNG`` draws the regions of each plant,
 their intersection and the chosen point (Fig. 20) and the Nyquist and |S| plots (Fig. 21).
 
 Exit codes: 0 when the gains are applicable (region non-empty and verified), 1 when not (the
@@ -227,4 +230,8 @@ def run(args: argparse.Namespace) -> int:
         print(format_summary(result))
         if args.plot is not None:
             print(f"  figure: {args.plot}")
+    # a design that binds where the FRFs have no (or too coarse) lines: say so (the JSON has
+    # them as coverage_warnings, with every checked peak in peak_coverage)
+    for warning in result.coverage_warnings:
+        print(f"WARNING: {warning}", file=sys.stderr)
     return 0 if result.applicable else 1

@@ -237,6 +237,10 @@ class FrfPlant:
         Sample time [s] if the data are a discrete (ZOH) response at ``e^{j omega T}``.
     name : str
         Label used in results.
+    measured_omega : array_like, optional
+        The frequencies [rad/s] that were measured, shape (m,), when ``omega`` also holds
+        extrapolated points (e.g. the integrator asymptote below the first line); None = all of
+        ``omega``. Physical frequencies; kept as given when ``omega`` is mapped.
     """
 
     omega: FloatArray
@@ -246,6 +250,7 @@ class FrfPlant:
     unstable_poles: int = 0
     sample_time: float | None = None
     name: str = ""
+    measured_omega: FloatArray | None = None
 
     def __post_init__(self) -> None:
         w = np.array(self.omega, dtype=float, copy=True).reshape(-1)
@@ -290,6 +295,15 @@ class FrfPlant:
                 )
                 raise ControlError(msg)
             object.__setattr__(self, "sample_time", t)
+        if self.measured_omega is not None:
+            m = np.array(self.measured_omega, dtype=float, copy=True).reshape(-1)
+            if m.size == 0 or not np.all(np.isfinite(m)) or np.any(m <= 0) \
+                    or np.any(np.diff(m) <= 0):
+                msg = ("FrfPlant measured_omega must hold positive, finite, strictly "
+                       "increasing frequencies [rad/s].")
+                raise ControlError(msg)
+            m.setflags(write=False)
+            object.__setattr__(self, "measured_omega", m)
         w.setflags(write=False)
         r.setflags(write=False)
         object.__setattr__(self, "omega", w)
@@ -310,6 +324,7 @@ class FrfPlant:
         unstable_poles: int = 0,
         sample_time: float | None = None,
         name: str = "",
+        measured_omega: ArrayLike | None = None,
     ) -> FrfPlant:
         """Build from per-line variances ``E|P_hat - P|^2`` (circular complex Gaussian error).
 
@@ -331,6 +346,8 @@ class FrfPlant:
             unstable_poles=unstable_poles,
             sample_time=sample_time,
             name=name,
+            measured_omega=None if measured_omega is None else np.asarray(measured_omega,
+                                                                          dtype=float),
         )
 
 

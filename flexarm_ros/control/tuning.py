@@ -94,7 +94,9 @@ __all__ = [
     "DEFAULT_CONSTRAINTS",
     "VERIFY_RTOL",
     "DiscreteCheck",
+    "NEAR_BINDING",
     "LoopCurve",
+    "PeakCoverage",
     "TuningResult",
     "controller_design_from_parameters",
     "family_plants",
@@ -105,6 +107,7 @@ __all__ = [
     "load_model_plants",
     "loop_curves",
     "parse_constraint",
+    "peak_coverage",
     "physical_frequency",
     "plant_label",
     "tune",
@@ -386,7 +389,8 @@ def frf_plant(
     -------
     FrfPlant
         Lines flagged ``NO_EXCITATION`` (or non-finite) dropped; ``sample_time = 1 /
-        data.sample_rate`` (the data are the sampled loop's response at ``e^{j omega T}``).
+        data.sample_rate`` (the data are the sampled loop's response at ``e^{j omega T}``);
+        ``measured_omega`` = the measured lines (for :class:`PeakCoverage`).
     """
     row = data.output_index(output_name)
     keep = data.valid[row]
@@ -396,6 +400,7 @@ def frf_plant(
     if name is None:
         name = "FRF" if data.load_position is None else f"{1000.0 * data.load_position:g} mm FRF"
     omega = data.omega[keep]
+    measured = omega
     values = data.frf[row, keep]
     variance = data.variance[row, keep]
     if integrators > 0 and low_frequency_decades > 0.0:
@@ -415,6 +420,7 @@ def frf_plant(
         integrators=integrators,
         sample_time=1.0 / data.sample_rate,
         name=name,
+        measured_omega=measured,
     )
 
 
@@ -721,6 +727,207 @@ class LoopCurve:
     frf: bool
 
 
+#: A peak of ``|W S_*| / gamma`` at the chosen gains is near-binding from ``1 - NEAR_BINDING`` on.
+NEAR_BINDING = 0.01
+#: Rises of ``|W S_*| / gamma`` smaller than this fraction of the peak are taken as noise when
+#: the flanks of a peak are followed down to their minima.
+_FLANK_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class PeakCoverage:
+    """Whether a binding or near-binding peak of the chosen design is backed by measured lines.
+
+    Attributes
+    ----------
+    plant, constraint : str
+        Labels.
+    frequency : float
+        Frequency [rad/s] of the peak (a local maximum of ``|W S_*| / gamma`` on the plant's
+        FRF grid, physical).
+    ratio : float
+        ``|W S_*| / gamma`` at the peak (``>= 1 - NEAR_BINDING``).
+    band : tuple of float
+        First and last measured line [rad/s].
+    in_band : bool
+        ``band[0] <= frequency <= band[1]``: False means the value comes from extrapolated data
+        (e.g. the integrator asymptote below the first line).
+    width : float
+        Half-power width [rad/s] of the peak: the interval around it where the bump above
+        its floor (the higher of the two minima that bound it) stays above ``1/sqrt(2)`` of its
+        height (for a resonance on a flat floor: its half-power bandwidth ``2 zeta omega``).
+    line_spacing : float or None
+        Distance [rad/s] between the measured lines on either side of the peak (the larger
+        one when the peak is on a line); None outside the band.
+    resolved : bool
+        ``in_band`` and ``line_spacing <= width / 2`` (at least two lines within the width), so
+        that the true maximum between the lines cannot lie far above the sampled one.
+    """
+
+    plant: str
+    constraint: str
+    frequency: float
+    ratio: float
+    band: tuple[float, float]
+    in_band: bool
+    width: float
+    line_spacing: float | None
+    resolved: bool
+
+    @property
+    def covered(self) -> bool:
+        """The peak lies inside the measured band and is resolved by its lines."""
+        return self.in_band and self.resolved
+
+    def warning(self) -> str:
+        """One sentence saying why the peak is not covered ('' when it is)."""
+        where = (f"{self.plant}: the {self.constraint} peak (|W S|/gamma = {self.ratio:.4f}) at "
+                 f"{self.frequency:.4g} rad/s")
+        if not self.in_band:
+            side = ("below the first measured line" if self.frequency < self.band[0]
+                    else "above the last measured line")
+            edge = self.band[0] if self.frequency < self.band[0] else self.band[1]
+            return (f"{where} lies {side} ({edge:.4g} rad/s): the design there rests on "
+                    "extrapolated data, not on a measurement.")
+        if not self.resolved:
+            return (f"{where} lies between lines {self.line_spacing:.4g} rad/s apart, more than "
+                    f"half its width {self.width:.4g} rad/s: the true peak may exceed the "
+                    "measured one; measure finer lines there.")
+        return ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (frequencies in rad/s)."""
+        return {
+            "plant": self.plant,
+            "constraint": self.constraint,
+            "frequency": self.frequency,
+            "ratio": self.ratio,
+            "band": list(self.band),
+            "in_band": self.in_band,
+            "width": _json_float(self.width),
+            "line_spacing": self.line_spacing,
+            "resolved": self.resolved,
+            "covered": self.covered,
+        }
+
+
+def _flank(r: FloatArray, i: int, step: int) -> int:
+    """Index of the minimum that bounds the peak ``i`` on one side (``step`` -1 or +1)."""
+    tol = _FLANK_TOLERANCE * r[i]
+    j = best = i
+    while 0 <= j + step < r.size and r[j + step] <= r[best] + tol:
+        j += step
+        if r[j] < r[best]:
+            best = j
+    return best
+
+
+def _crossing(omega: FloatArray, r: FloatArray, i: int, end: int, level: float) -> float:
+    """Frequency where ``r`` falls to ``level`` between the peak ``i`` and ``end`` (linear)."""
+    step = 1 if end > i else -1
+    j = i
+    while j != end and r[j + step] >= level:
+        j += step
+    if j == end:
+        return float(omega[end])
+    a, b = r[j], r[j + step]
+    t = (a - level) / (a - b) if a != b else 0.0
+    return float(omega[j] + t * (omega[j + step] - omega[j]))
+
+
+def peak_coverage(
+    omega: ArrayLike,
+    ratio: ArrayLike,
+    measured_omega: ArrayLike,
+    *,
+    plant: str = "",
+    constraint: str = "",
+    near: float = NEAR_BINDING,
+) -> tuple[PeakCoverage, ...]:
+    """Check the binding and near-binding peaks of one plant/constraint against its lines.
+
+    Parameters
+    ----------
+    omega : array_like
+        The plant's FRF grid [rad/s], shape (k,), increasing (measured lines and any
+        extrapolated points).
+    ratio : array_like
+        ``|W S_*| / gamma`` at the chosen gains on ``omega``, shape (k,).
+    measured_omega : array_like
+        The measured lines [rad/s], shape (m,), increasing.
+    plant, constraint : str
+        Labels.
+    near : float
+        Peaks (local maxima) with ``ratio >= 1 - near`` are checked.
+
+    Returns
+    -------
+    tuple of PeakCoverage
+        One per peak, in order of frequency.
+    """
+    w = np.asarray(omega, dtype=float).reshape(-1)
+    r = np.asarray(ratio, dtype=float).reshape(-1)
+    m = np.asarray(measured_omega, dtype=float).reshape(-1)
+    if w.shape != r.shape or w.size < 3 or m.size == 0:
+        msg = (f"peak_coverage needs omega and ratio of one shape (>= 3 points) and measured "
+               f"lines, found {w.shape}, {r.shape}, {m.shape}.")
+        raise ControlError(msg)
+    left = np.concatenate([[-np.inf], r[:-1]])
+    right = np.concatenate([r[1:], [-np.inf]])
+    peaks = np.flatnonzero((r >= left) & (r > right) & (r >= 1.0 - near) & np.isfinite(r))
+    out = []
+    band = (float(m[0]), float(m[-1]))
+    span = 1e-9 * band[1]
+    for i in peaks:
+        lo, hi = _flank(r, int(i), -1), _flank(r, int(i), +1)
+        floor = max(r[lo], r[hi])
+        level = floor + (r[i] - floor) / math.sqrt(2.0)  # half power of the bump
+        width = _crossing(w, r, int(i), hi, level) - _crossing(w, r, int(i), lo, level)
+        freq = float(w[i])
+        in_band = band[0] - span <= freq <= band[1] + span
+        spacing = None
+        if in_band and m.size >= 2:
+            k = int(np.searchsorted(m, freq))
+            if k < m.size and abs(m[k] - freq) <= span:  # on a line
+                gaps = [m[k] - m[k - 1]] if k > 0 else []
+                gaps += [m[k + 1] - m[k]] if k + 1 < m.size else []
+                spacing = float(max(gaps))
+            else:
+                spacing = float(m[min(k, m.size - 1)] - m[max(k - 1, 0)])
+        resolved = bool(in_band and spacing is not None and spacing <= 0.5 * width)
+        out.append(PeakCoverage(plant, constraint, freq, float(r[i]), band, bool(in_band),
+                                float(width), spacing, resolved))
+    return tuple(out)
+
+
+def _coverage(
+    problem: RegionProblem,
+    measured: Sequence[FloatArray | None],
+    kp: float,
+    ki: float,
+    dt: float | None,
+) -> tuple[PeakCoverage, ...]:
+    """:func:`peak_coverage` of every FRF plant and constraint at ``(kp, ki)`` (nominal data)."""
+    out: list[PeakCoverage] = []
+    for name, plant, lines in zip(problem.plant_names, problem.plants, measured, strict=True):
+        if not isinstance(plant, FrfPlant) or lines is None:
+            continue
+        nu = plant.omega
+        fixed = problem.fixed
+        f = np.ones(nu.size, dtype=complex) if fixed is None else (
+            fixed.frequency_response(nu)[0, 0] if isinstance(fixed, Plant)
+            else np.asarray(fixed(nu), dtype=complex))
+        cf = (kp + ki / (1j * nu)) * f
+        sens = 1.0 / (1.0 + cf * plant.response)
+        values = {"S": sens, "T": cf * plant.response * sens, "PS": plant.response * sens,
+                  "CS": cf * sens}
+        omega = physical_frequency(nu, dt) if dt is not None else nu
+        for con in problem.constraints:
+            ratio = np.abs(con.weight_response(nu) * values[con.kind]) / con.gamma
+            out.extend(peak_coverage(omega, ratio, lines, plant=name, constraint=con.name))
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class TuningResult:
     """Outcome of :func:`tune`: the gains, why they may (not) be applied, and the evidence.
@@ -770,6 +977,9 @@ class TuningResult:
         Wall times [s] of the stages.
     problem : RegionProblem
         The problem solved (in the w-plane for discrete designs); not serialised.
+    peak_coverage : tuple of PeakCoverage
+        For every FRF plant and constraint: the binding and near-binding peaks at the chosen
+        gains and whether measured lines back them (empty for an empty region).
     """
 
     kp: float
@@ -794,6 +1004,12 @@ class TuningResult:
     fixed: dict[str, Any]
     timings: dict[str, float]
     problem: RegionProblem = field(repr=False, compare=False)
+    peak_coverage: tuple[PeakCoverage, ...] = ()
+
+    @property
+    def coverage_warnings(self) -> tuple[str, ...]:
+        """One sentence per binding/near-binding peak not backed by measured lines."""
+        return tuple(p.warning() for p in self.peak_coverage if not p.covered)
 
     def region_envelope(self, plant: int | None = None) -> dict[str, list[float | None]]:
         """``{'kp', 'ki_low', 'ki_high'}`` of the region (None where empty) for JSON/plots."""
@@ -880,6 +1096,8 @@ class TuningResult:
                 None if opt.infeasibility is None else opt.infeasibility.to_dict()
             ),
             "region": region,
+            "peak_coverage": [p.to_dict() for p in self.peak_coverage],
+            "coverage_warnings": list(self.coverage_warnings),
             "timings": dict(self.timings),
         }
 
@@ -900,6 +1118,7 @@ class _Setup:
     positions: tuple[float | None, ...]
     models: list[tuple[str, Plant, DiscretePlant | None]]  # name, velocity path, ZOH model
     fixed_info: dict[str, Any]
+    measured: tuple[FloatArray | None, ...]  # measured lines [rad/s] of each FRF plant
 
 
 def _weight_in_w_plane(con: Constraint, dt: float) -> Constraint:
@@ -1013,10 +1232,13 @@ def _setup(
     models: list[tuple[str, Plant, DiscretePlant | None]] = []
     kinds: list[str] = []
     positions: list[float | None] = []
+    measured: list[FloatArray | None] = []
     for name, plant in zip(names, plants, strict=True):
+        measured.append(None)
         if isinstance(plant, FrfPlant):
             kinds.append("frf")
             positions.append(None)
+            measured[-1] = plant.omega if plant.measured_omega is None else plant.measured_omega
             converted.append(_design_frf(plant, name, dt))
             continue
         if not isinstance(plant, Plant):
@@ -1045,7 +1267,7 @@ def _setup(
         omega_limits=_omega_limits([p for p in converted if isinstance(p, Plant)], fixed_w),
     )
     return _Setup(problem, dt is not None, dt, design, tuple(names), tuple(kinds),
-                  tuple(positions), models, fixed_info)
+                  tuple(positions), models, fixed_info, tuple(measured))
 
 
 def _design_info(design: ControllerDesign) -> dict[str, Any]:
@@ -1305,6 +1527,8 @@ def tune(
                 gain_margin_floor=optimum.gain_margin_floor,
             )
     t_region = time.perf_counter()
+    coverage = (_coverage(problem, setup.measured, optimum.kp, optimum.ki, dt)
+                if optimum.feasible else ())
     verified = verification is not None and verification.feasible
     reason = _reason(optimum_p, verification_p, checks)
     return TuningResult(
@@ -1336,6 +1560,7 @@ def tune(
             "total_s": t_region - t_start,
         },
         problem=problem,
+        peak_coverage=coverage,
     )
 
 

@@ -38,12 +38,9 @@ Topics (all relative)
     The design JSON with the ``experiment`` block; a new run starts a new measurement.
 ``~/frf`` (std_msgs/Float64MultiArray, published after every completed averaged period from
     the second on; reliable, transient local, depth 1)
-    ``layout.dim`` = ``[quantity, output, line]`` with sizes ``(5, p, L)`` and row-major strides
-    ``(5 p L, p L, L)``; ``data[(q p + o) L + l]`` is quantity ``q`` of output ``o`` at line
-    ``l``. Quantities (:data:`FRF_QUANTITIES`): ``omega`` [rad/s], ``re``, ``im`` (the FRF in
-    output unit per N m), ``variance`` (eq. (28)), ``flags`` (:class:`~flexarm_ros.ident.FrfFlag`
-    bits). The labels say it too: ``"quantity=omega,re,im,variance,flags"``,
-    ``"output=motor_velocity,arm_acceleration"``, ``"line"``.
+    The FRF with its variance, flags, sample rate, number of averaged periods and load
+    position; layout ``[quantity, output, line]``, documented (and encoded and decoded) in
+    :mod:`flexarm_ros.nodes.frf_wire`.
 ``~/summary`` (std_msgs/String, published with every ``~/frf``; reliable, transient local)
     JSON: ``run``, ``final``, ``periods_averaged`` (M), ``periods_completed``,
     ``transient_periods``, ``sample_rate``, ``period_samples``, ``lines`` (L),
@@ -88,7 +85,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from flexarm_ros.errors import ConfigError, FlexarmError, IdentificationError
@@ -96,6 +93,7 @@ from flexarm_ros.ident import FrfEstimate, MultisineDesign, StreamingFrf
 from flexarm_ros.io.frf_file import save_frf
 from flexarm_ros.nodes._common import declare, run_node, stamp_to_ns
 from flexarm_ros.nodes.excitation import design_qos
+from flexarm_ros.nodes.frf_wire import FRF_QUANTITIES, frf_message
 
 __all__ = [
     "FRF_QUANTITIES",
@@ -105,8 +103,6 @@ __all__ = [
     "main",
 ]
 
-#: Quantities of ``~/frf`` (first dimension), in order.
-FRF_QUANTITIES = ("omega", "re", "im", "variance", "flags")
 #: Measurable outputs -> (unit, where they come from).
 OUTPUTS: dict[str, tuple[str, str]] = {
     "motor_velocity": ("rad/s", "joint_states velocity[0]"),
@@ -115,43 +111,6 @@ OUTPUTS: dict[str, tuple[str, str]] = {
 INPUT_NAME = "torque"
 INPUT_UNIT = "N m"
 _PREBUFFER = 20_000  # raw samples kept per topic while no experiment is known
-
-
-def frf_message(estimate: FrfEstimate) -> Float64MultiArray:
-    """The FRF, its variance and flags as a Float64MultiArray (layout in the module docstring).
-
-    Parameters
-    ----------
-    estimate : FrfEstimate
-        FRF of p outputs at L lines.
-
-    Returns
-    -------
-    Float64MultiArray
-        dims ``[quantity (5), output (p), line (L)]``, row-major, quantities
-        :data:`FRF_QUANTITIES`; NaN where a line is flagged NO_EXCITATION.
-    """
-    p, n_lines = estimate.frf.shape
-    block = np.empty((len(FRF_QUANTITIES), p, n_lines))
-    block[0] = estimate.omega[None, :]
-    block[1] = estimate.frf.real
-    block[2] = estimate.frf.imag
-    block[3] = estimate.variance
-    block[4] = estimate.flags
-    msg = Float64MultiArray()
-    sizes = (len(FRF_QUANTITIES), p, n_lines)
-    labels = (
-        "quantity=" + ",".join(FRF_QUANTITIES),
-        "output=" + ",".join(estimate.output_names),
-        "line",
-    )
-    msg.layout.dim = [
-        MultiArrayDimension(label=label, size=size, stride=int(np.prod(sizes[i:])))
-        for i, (label, size) in enumerate(zip(labels, sizes, strict=True))
-    ]
-    msg.layout.data_offset = 0
-    msg.data = block.ravel().tolist()
-    return msg
 
 
 def _latched(depth: int = 1) -> QoSProfile:
@@ -587,7 +546,7 @@ class FrfEstimatorNode(Node):
     def _publish_estimate(self, *, final: bool) -> None:
         est = self.estimate
         assert est is not None and self.frf is not None and self.design is not None
-        self._pub_frf.publish(frf_message(est))
+        self._pub_frf.publish(frf_message(est, load_position=self._load_position()))
         with np.errstate(divide="ignore", invalid="ignore"):
             rel = np.sqrt(est.variance) / np.abs(est.frf)
         summary = {

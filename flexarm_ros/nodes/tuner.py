@@ -22,26 +22,41 @@ Services
        retried; afterwards the gains and filters are read back and compared with what was
        verified.
 
-    ``success`` is true only when the verified gains were accepted and read back.
+    ``success`` is true only when the verified gains were accepted and read back. A
+    binding or near-binding peak of the design that the FRFs' measured lines do not back
+    (below/above the measured band, or between lines wider apart than half its width) is
+    logged as a warning, and ``~/result`` lists it in ``coverage_warnings`` (every checked
+    peak in ``peak_coverage``).
+
+``~/load_frf`` (std_srvs/Trigger)
+    New FRFs at run time: set ``plants.frf_files`` (live, e.g. ``ros2 param set /tuner
+    plants.frf_files "[a.npz, b.npz]"``), then call ``~/load_frf``: the plant set is re-read
+    from the ``plants.*`` parameters (family, model files, the FRF files now named) and
+    replaces the old one for the next ``~/tune``. Setting the parameter alone changes nothing
+    (as the excitation's design takes effect at its next ``~/start``). If a file cannot be
+    read (or a tuning request is running), ``success`` is false, ``message`` says why and the
+    previous plant set stays in force.
 
 Topics
 ------
 ``~/result`` (std_msgs/String, published after every ``~/tune``; reliable, transient local,
     depth 1): JSON object of :meth:`flexarm_ros.control.tuning.TuningResult.to_dict` (gains,
-    norms per plant, margins, binding pair, infeasibility report, region envelope, timings)
-    plus ``status`` (``applied`` | ``empty_region`` | ``not_verified`` | ``rejected`` |
-    ``target_unavailable`` | ``no_plants`` | ``error``), ``applied`` (bool), ``target``,
-    ``message`` and ``controller_reason`` (the target's rejection reason or '').
+    norms per plant, margins, binding pair, infeasibility report, region envelope, timings,
+    ``peak_coverage``, ``coverage_warnings``) plus ``status`` (``applied`` | ``empty_region`` |
+    ``not_verified`` | ``rejected`` | ``target_unavailable`` | ``no_plants`` | ``error``),
+    ``applied`` (bool), ``target``, ``message`` and ``controller_reason`` (the target's rejection reason or '').
 ``plants.frf_topic`` (std_msgs/Float64MultiArray, subscribed when the parameter is not empty;
     reliable, transient local): the live FRF of ``frf_estimator`` (``frf_estimator/frf``,
-    layout ``[quantity, output, line]`` documented in :mod:`flexarm_ros.nodes.frf_estimator`);
-    the latest message is one more plant of the set (output ``motor_velocity``; the data are
-    taken as measured in the loop at the target's sample rate).
+    layout ``[quantity, output, line]`` with its sample rate, documented and decoded in
+    :mod:`flexarm_ros.nodes.frf_wire`); the latest message is one more plant of the set
+    ("live FRF", output ``motor_velocity``), built exactly as an FRF file is
+    (:func:`flexarm_ros.control.tuning.frf_plant`: the same gains to rounding).
 
 Parameters
 ----------
-See :meth:`TunerNode._declare_parameters`. ``plants.*`` are read-only (the plant set is loaded
-at start-up; a missing file stops the node with exit code 2). ``result.*`` are outputs: set by
+See :meth:`TunerNode._declare_parameters`. ``plants.*`` are read-only except
+``plants.frf_files`` (the plant set is loaded at start-up, where a missing file stops the node
+with exit code 2, and again by ``~/load_frf``). ``result.*`` are outputs: set by
 the node after each ``~/tune`` and refused to anyone else. The others are live.
 
 Executor: the service callback is a coroutine awaiting the parameter-client futures; it runs
@@ -58,7 +73,6 @@ import time
 import traceback
 from typing import Any
 
-import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -80,16 +94,17 @@ from flexarm_ros.control.tuning import (
     controller_design_from_parameters,
     family_plants,
     fit_frf_plants,
+    frf_plant,
     load_frf_plants,
     load_model_plants,
     parse_constraint,
     tune,
 )
 from flexarm_ros.errors import ConfigError, FlexarmError
-from flexarm_ros.io.frf_file import FrfFlag
 from flexarm_ros.nodes._common import declare, run_node
+from flexarm_ros.nodes.frf_wire import decode_frf_message
 
-__all__ = ["RESULT_PARAMETERS", "TunerNode", "decode_frf_message", "main"]
+__all__ = ["RESULT_PARAMETERS", "TunerNode", "main"]
 
 #: Output parameters of the node (set after each ``~/tune``, refused to external requests).
 RESULT_PARAMETERS = (
@@ -110,48 +125,6 @@ def _latched() -> QoSProfile:
         history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
     )
-
-
-def decode_frf_message(
-    msg: Float64MultiArray, output_name: str = "motor_velocity"
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(omega [rad/s], P (complex), variance)`` of one output of a ``frf_estimator/frf`` message.
-
-    The layout is ``[quantity, output, line]`` (labels ``quantity=omega,re,im,variance,flags``
-    and ``output=<names>``), row-major; lines flagged ``NO_EXCITATION`` or non-finite are
-    dropped.
-
-    Raises
-    ------
-    ConfigError
-        If the layout or labels do not match.
-    """
-    dims = list(msg.layout.dim)
-    if len(dims) != 3:
-        msg_ = f"FRF message must have 3 dimensions [quantity, output, line], got {len(dims)}."
-        raise ConfigError(msg_)
-    quantities = dims[0].label.partition("=")[2].split(",")
-    outputs = dims[1].label.partition("=")[2].split(",")
-    sizes = tuple(int(d.size) for d in dims)
-    data = np.asarray(msg.data, dtype=float)
-    offset = int(msg.layout.data_offset)
-    if data.size != int(np.prod(sizes)) + offset or len(quantities) != sizes[0]:
-        msg_ = f"FRF message data of {data.size} values does not match its layout {sizes}."
-        raise ConfigError(msg_)
-    block = data[offset:].reshape(sizes)
-    try:
-        q = {name: block[quantities.index(name)] for name in ("omega", "re", "im", "variance",
-                                                              "flags")}
-        row = outputs.index(output_name)
-    except ValueError as err:
-        msg_ = (f"FRF message lacks {output_name!r} or a quantity: outputs {outputs!r}, "
-                f"quantities {quantities!r}.")
-        raise ConfigError(msg_) from err
-    omega, resp = q["omega"][row], q["re"][row] + 1j * q["im"][row]
-    var, flags = q["variance"][row], q["flags"][row]
-    ok = (np.isfinite(omega) & np.isfinite(resp) & np.isfinite(var)
-          & ((np.nan_to_num(flags).astype(np.int64) & int(FrfFlag.NO_EXCITATION)) == 0))
-    return omega[ok], resp[ok], var[ok]
 
 
 class _TuneError(Exception):
@@ -175,7 +148,7 @@ class TunerNode(Node):
             if reason is not None:
                 raise ConfigError(reason)
         self._plants = self._load_plants()
-        self._live_frf: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._live_frf: FrfPlant | None = None
         self._group = ReentrantCallbackGroup()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._param_clients: dict[str, AsyncParameterClient] = {}
@@ -186,6 +159,7 @@ class TunerNode(Node):
             self.create_subscription(Float64MultiArray, topic, self._on_frf, _latched())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, "~/tune", self._on_tune, callback_group=self._group)
+        self.create_service(Trigger, "~/load_frf", self._on_load_frf)
         sources = f"{len(self._plants)} plant(s)" + (f" + live FRF {topic!r}" if topic else "")
         self.get_logger().info(
             f"tuner: {sources}, target {self._param('target_node')!r}, constraints "
@@ -214,11 +188,13 @@ class TunerNode(Node):
         declare(self, "plants.plant_config", "",
                 "plant_sim parameter file of the family; '' = the installed "
                 "config/plant_sim.yaml.", read_only=True)
-        for name, what in (("plants.model_files", "NPZ plant files"),
-                           ("plants.frf_files", "FRF files")):
+        for name, what, fixed in (
+                ("plants.model_files", "NPZ plant files of the plant set.", True),
+                ("plants.frf_files", "FRF files of the plant set (live: read at start-up and "
+                 "by ~/load_frf).", False)):
             self.declare_parameter(
                 name, Parameter.Type.STRING_ARRAY,
-                ParameterDescriptor(description=f"{what} of the plant set.", read_only=True),
+                ParameterDescriptor(description=what, read_only=fixed),
             )
         declare(self, "plants.frf_fit_order", 0,
                 "0 = design on the FRF data; N > 0 = on order-N z-domain fits of the FRF files "
@@ -316,19 +292,43 @@ class TunerNode(Node):
         return plants
 
     def _on_frf(self, msg: Float64MultiArray) -> None:
+        # The same path as an FRF file: message -> FrfData -> frf_plant (low-frequency
+        # integrator extension, confidence discs), as load_frf_plants does for a file.
         try:
-            self._live_frf = decode_frf_message(msg)
+            self._live_frf = frf_plant(decode_frf_message(msg), name="live FRF",
+                                       confidence=float(self._param("plants.confidence")))
         except FlexarmError as err:
             self.get_logger().warning(f"live FRF ignored: {err}")
 
-    def _plant_set(self, dt: float) -> list[Any]:
+    def _on_load_frf(self, _request: Trigger.Request, response: Trigger.Response
+                     ) -> Trigger.Response:
+        """``~/load_frf``: reload the plant set with the current ``plants.frf_files``."""
+        files = self._strings("plants.frf_files")
+        if self._busy:
+            response.success = False
+            response.message = "A tuning request is running; load the FRF files afterwards."
+        else:
+            try:
+                plants = self._load_plants()
+            except Exception as err:  # noqa: BLE001 - any failure keeps the old plant set
+                response.success = False
+                response.message = (f"Plant set unchanged ({len(self._plants)} plant(s)): "
+                                    f"{err}")
+            else:
+                self._plants = plants
+                response.success = True
+                response.message = (f"Plant set loaded: {len(plants)} plant(s), "
+                                    f"{len(files)} FRF file(s) {files!r}.")
+        if response.success:
+            self.get_logger().info(f"~/load_frf: {response.message}")
+        else:
+            self.get_logger().warning(f"~/load_frf: {response.message}")
+        return response
+
+    def _plant_set(self) -> list[Any]:
         plants = list(self._plants)
         if self._live_frf is not None:
-            omega, resp, var = self._live_frf
-            plants.append(FrfPlant.from_variance(
-                omega, resp, var, confidence=float(self._param("plants.confidence")),
-                integrators=1, sample_time=dt, name="live FRF",
-            ))
+            plants.append(self._live_frf)
         return plants
 
     # ---------------------------------------------------------------- waiting
@@ -443,6 +443,8 @@ class TunerNode(Node):
                     "controller_reason": ""}
         report = result.to_dict()
         report.update(target=target, controller_reason="", applied=False)
+        for warning in result.coverage_warnings:  # (also in the report: coverage_warnings)
+            self.get_logger().warning(f"~/tune: {warning}")
         if not result.applicable:
             report["status"] = "empty_region" if not result.feasible else "not_verified"
             report["message"] = f"Nothing sent to {target!r}: {result.reason}"
@@ -456,7 +458,7 @@ class TunerNode(Node):
         except FlexarmError as err:
             msg = f"The target's parameters are unusable: {err}"
             raise _TuneError(msg, status="error") from err
-        plants = self._plant_set(design.dt)
+        plants = self._plant_set()
         if not plants:
             msg = ("No plant configured (plants.family, plants.model_files, plants.frf_files "
                    "or plants.frf_topic).")

@@ -136,6 +136,29 @@ def test_frf_files_are_tuned_in_the_discrete_loop(capsys, tmp_path, members, des
     assert robust["ki"] < nominal["ki"]
 
 
+def test_a_design_binding_below_the_first_line_is_warned_about(capsys, tmp_path, members,
+                                                               design):
+    # the demo's grid (2 Hz lines from 2 Hz) of the 200 mm ROM: the low-frequency |S| peak of
+    # the PI loop lies below the first line 12.57 rad/s
+    member = next(p for p in members if p.metadata["load_position"] == 0.2)
+    omega = 2.0 * math.pi * 2.0 * np.arange(1, 1246)
+    resp = DiscretePlant(velocity_path(member), design.dt).frequency_response(omega)[0, 0]
+    data = FrfData(omega=omega, frf=resp, variance=(1e-3 * np.abs(resp)) ** 2, periods=4,
+                   sample_rate=1.0 / design.dt, output_names=("motor_velocity",),
+                   load_position=0.2)
+    path = str(save_frf(tmp_path / "frf_200mm.npz", data))
+    for extra in (["--json"], []):
+        code, out, err = _run(["--frf", path, *extra], capsys)
+        assert code == 0, err
+        assert "WARNING: 200 mm FRF: the S<1.4 peak" in err, err
+        assert "below the first measured line (12.57 rad/s)" in err, err
+    report = _json(["--frf", path], capsys)
+    assert report["coverage_warnings"]
+    low = [p for p in report["peak_coverage"] if p["frequency"] < omega[0]]
+    assert low and all(not p["in_band"] and not p["covered"] for p in low)
+    assert report["peak_coverage"][0]["band"] == [omega[0], omega[-1]]
+
+
 def test_an_infeasible_constraint_exits_1_with_the_infeasibility_report(capsys):
     data = _json(["--family", "--constraint", "S:0.99"], capsys, code=1)
     assert data["feasible"] is False and data["applicable"] is False

@@ -423,3 +423,81 @@ def test_family_plants_reads_the_plant_sim_model_block(members):
     for a, b in zip(got, members, strict=True):
         np.testing.assert_array_equal(a.A, b.A)
         assert a.metadata["load_position"] == b.metadata["load_position"]
+
+
+# ------------------------------------------------ peaks of the design vs the measured band
+def _lorentz(omega: np.ndarray, centre: float, zeta: float) -> np.ndarray:
+    """|W S| / gamma of a resonance peak of height 1 on a floor 0.5 (half-power width 2 zeta w)."""
+    return 0.5 + 0.5 / np.sqrt(1.0 + ((omega - centre) / (zeta * centre)) ** 2)
+
+
+def test_a_peak_below_the_first_measured_line_is_flagged() -> None:
+    omega = np.linspace(1.0, 100.0, 9901)  # the data grid: extrapolated below 20 rad/s
+    ratio = _lorentz(omega, 5.0, 0.2)
+    (peak,) = tuning.peak_coverage(omega, ratio, omega[omega >= 20.0], plant="P", constraint="S")
+    assert peak.frequency == pytest.approx(5.0, abs=0.01)
+    assert not peak.in_band and not peak.resolved and not peak.covered
+    assert peak.line_spacing is None
+    assert "below the first measured line (20 rad/s)" in peak.warning()
+
+
+def test_a_peak_inside_the_band_on_fine_lines_is_covered_and_on_coarse_lines_is_not() -> None:
+    # half-power width 2 zeta w = 2 rad/s; lines 0.1 or 0.5 rad/s apart resolve it, 2.5 do not
+    dense = np.linspace(1.0, 100.0, 99001)
+    for step, resolved in ((0.1, True), (0.5, True), (2.5, False), (5.0, False)):
+        lines = np.arange(1.0, 100.0, step) + 0.013  # the peak falls between lines
+        ratio = _lorentz(lines, 50.0, 0.02)
+        ratio /= ratio.max()  # the design binds at the highest line
+        peaks = tuning.peak_coverage(lines, ratio, lines, plant="P", constraint="S")
+        assert len(peaks) == 1, (step, peaks)
+        peak = peaks[0]
+        assert peak.in_band
+        assert peak.line_spacing == pytest.approx(step, rel=1e-9)
+        assert peak.resolved is resolved, (step, peak)
+        assert peak.covered is resolved
+        assert (peak.warning() == "") is resolved
+        if step == 0.1:
+            assert peak.width == pytest.approx(2.0, rel=0.02)  # the half-power bandwidth
+    (peak,) = tuning.peak_coverage(dense, _lorentz(dense, 50.0, 0.02), dense)
+    # (the grid ends where the bump's tail is 2 % of its height: the floor is there)
+    assert peak.width == pytest.approx(1.966, rel=1e-3) and peak.covered
+    # only binding or near-binding peaks (ratio >= 1 - NEAR_BINDING) are checked
+    low = 0.98 * _lorentz(dense, 50.0, 0.02)
+    assert tuning.peak_coverage(dense, low, dense) == ()
+
+
+def _rom_frf_data(member: Plant, dt: float, omega: np.ndarray) -> FrfData:
+    resp = DiscretePlant(velocity_path(member), dt).frequency_response(omega)[0, 0]
+    return FrfData(omega=omega, frf=resp, variance=(1e-3 * np.abs(resp)) ** 2, periods=4,
+                   sample_rate=1.0 / dt, output_names=("motor_velocity",),
+                   load_position=float(member.metadata["load_position"]))
+
+
+def test_the_result_says_where_the_design_binds_outside_the_measured_lines(
+    members, design
+) -> None:
+    # The demo's grid: 2 Hz lines from 2 Hz. The low-frequency |S| peak of the PI loop lies
+    # below 12.57 rad/s: the design rests on the integrator extrapolation there.
+    member = next(p for p in members if p.metadata["load_position"] == 0.2)
+    lines = 2.0 * math.pi * 2.0 * np.arange(1, 1246)
+    coarse = tune([frf_plant(_rom_frf_data(member, design.dt, lines))], ["S:1.4"],
+                  design=design, region=False)
+    assert coarse.applicable
+    low = [p for p in coarse.peak_coverage if p.frequency < lines[0]]
+    assert low and not any(p.in_band for p in low), coarse.peak_coverage
+    assert max(p.ratio for p in coarse.peak_coverage) >= 1.0 - 1e-6  # the binding one is there
+    assert any("below the first measured line" in w for w in coarse.coverage_warnings)
+    report = json.loads(json.dumps(coarse.to_dict()))
+    assert report["coverage_warnings"] == list(coarse.coverage_warnings)
+    assert any(not p["in_band"] for p in report["peak_coverage"])
+
+    # lines from 0.05 rad/s, 0.2 % apart: every binding/near-binding peak is measured and
+    # resolved
+    fine = np.geomspace(0.05, 0.999 * math.pi / design.dt, 4000)
+    result = tune([frf_plant(_rom_frf_data(member, design.dt, fine))], ["S:1.4"],
+                  design=design, region=False)
+    assert result.applicable and result.peak_coverage
+    assert all(p.covered for p in result.peak_coverage), result.peak_coverage
+    assert result.coverage_warnings == ()
+    # model plants have no measured band: nothing to check
+    assert tune([member], ["S:1.4"], design=design, region=False).peak_coverage == ()

@@ -112,14 +112,14 @@ def _start(procs: Processes, *, controller: dict[str, object] | None = None,
                 "tuner")
 
 
-def _call_tune(probe: Probe, timeout: float = 60.0) -> Any:
+def _call_tune(probe: Probe, timeout: float = 60.0, service: str = "/tuner/tune") -> Any:
     from std_srvs.srv import Trigger
 
-    client = probe.node.create_client(Trigger, "/tuner/tune")
-    assert client.wait_for_service(timeout_sec=30.0), "/tuner/tune is not available"
+    client = probe.node.create_client(Trigger, service)
+    assert client.wait_for_service(timeout_sec=30.0), f"{service} is not available"
     future = client.call_async(Trigger.Request())
     probe.executor.spin_until_future_complete(future, timeout_sec=timeout)
-    assert future.done(), "/tuner/tune did not answer"
+    assert future.done(), f"{service} did not answer"
     return future.result()
 
 
@@ -293,21 +293,47 @@ def _frf_estimate(omega: np.ndarray, resp: np.ndarray) -> Any:
     variance[0, 3] = np.nan
     flags[0, 3] = 1
     return SimpleNamespace(omega=omega, frf=frf, variance=variance, flags=flags,
-                           output_names=("motor_velocity", "arm_acceleration"))
+                           output_names=("motor_velocity", "arm_acceleration"),
+                           sample_rate=1.0 / DT, periods=4)
+
+
+def _rom_frf(position: float, omega: np.ndarray) -> np.ndarray:
+    """Discrete (ZOH, T = DT) torque -> motor velocity response of a ROM family member."""
+    from flexarm_ros.sim.discrete import DiscretePlant
+
+    member = next(p for p in _members() if p.metadata["load_position"] == position)
+    return DiscretePlant(velocity_path(member), DT).frequency_response(omega)[0, 0]
+
+
+def _frf_file(path: Path, est: Any, load_position: float | None = None) -> Path:
+    from flexarm_ros.io.frf_file import FrfData, save_frf
+
+    data = FrfData(omega=est.omega, frf=est.frf, variance=est.variance, flags=est.flags,
+                   periods=est.periods, sample_rate=est.sample_rate,
+                   output_names=est.output_names, load_position=load_position)
+    return save_frf(path, data)
+
+
+#: The demo's line grid: 2 Hz lines from 2 Hz to 2490 Hz [rad/s].
+DEMO_LINES = 2.0 * math.pi * 2.0 * np.arange(1, 1246)
 
 
 def test_live_frf_message_decodes_to_the_estimator_arrays() -> None:
-    from flexarm_ros.nodes.frf_estimator import frf_message
-    from flexarm_ros.nodes.tuner import decode_frf_message
+    from flexarm_ros.nodes.frf_wire import decode_frf_message, frf_message
 
     omega = np.geomspace(1.0, 1e4, 40)
     resp = 1.0 / (1j * omega * 0.044)
     est = _frf_estimate(omega, resp)
-    got_w, got_p, got_v = decode_frf_message(frf_message(est))
+    data = decode_frf_message(frf_message(est, load_position=0.185))
+    np.testing.assert_array_equal(data.omega, omega)
+    np.testing.assert_array_equal(data.frf, est.frf)  # NaN on the unexcited line
+    np.testing.assert_array_equal(data.variance, est.variance)
+    np.testing.assert_array_equal(data.flags, est.flags)
+    assert data.output_names == ("motor_velocity", "arm_acceleration")
+    assert (data.sample_rate, data.periods, data.load_position) == (1.0 / DT, 4, 0.185)
     keep = np.arange(40) != 3
-    np.testing.assert_array_equal(got_w, omega[keep])
-    np.testing.assert_array_equal(got_p, resp[keep])
-    np.testing.assert_array_equal(got_v, est.variance[0, keep])
+    np.testing.assert_array_equal(data.valid[0], keep)
+    assert decode_frf_message(frf_message(est)).load_position is None
 
 
 @pytest.mark.ros
@@ -340,3 +366,68 @@ def test_the_live_frf_topic_is_a_plant_of_the_set(procs: Processes, probe: Probe
     report = _last_result(probe, results, 1)
     assert report["plants"] == [{"name": "live FRF", "kind": "frf", "load_position": None}]
     assert "0 plant(s) + live FRF 'frf_estimator/frf'" in procs.log("tuner")
+
+
+@pytest.mark.ros
+def test_a_live_frf_gives_the_gains_of_the_same_frf_in_a_file(
+    procs: Processes, probe: Probe, tmp_path: Path
+) -> None:
+    # Issue 12 sec. 3: a ROM FRF from 2 Hz. Before the fix the live route skipped the
+    # low-frequency integrator extension of the file route: kp 0.111, ki 13.4 (not
+    # applicable) against the file's kp 0.0917, ki 0.304.
+    from flexarm_ros.control.tuning import load_frf_plants
+    from flexarm_ros.nodes.frf_estimator import frf_message
+
+    est = _frf_estimate(DEMO_LINES, _rom_frf(0.19, DEMO_LINES))
+    path = _frf_file(tmp_path / "frf_190mm.npz", est, load_position=0.19)
+    by_file = tune(load_frf_plants([path]), ["S:1.4"], design=_design(), region=False)
+    assert by_file.applicable, by_file.reason
+    pub = probe.publisher("/frf_estimator/frf", type(frf_message(est)), _qos(latched=True))
+    pub.publish(frf_message(est))
+    results = probe.record("/tuner/result", String, _qos(latched=True))
+    _start(procs, tuner={"plants__family": False, "plants__frf_topic": "frf_estimator/frf"})
+    probe.spin_until(lambda: pub.get_subscription_count() >= 1, 30.0, "the tuner's FRF reader")
+    probe.spin_for(0.5)
+    answer = _call_tune(probe)
+    report = _last_result(probe, results, 1)
+    assert abs(report["kp"] - by_file.kp) <= 1e-12 * by_file.kp, (report["kp"], by_file.kp)
+    assert abs(report["ki"] - by_file.ki) <= 1e-12 * by_file.ki, (report["ki"], by_file.ki)
+    assert answer.success, answer.message
+    assert report["applicable"] is True
+
+
+@pytest.mark.ros
+def test_load_frf_replaces_the_plant_set_at_run_time(
+    procs: Processes, probe: Probe, tmp_path: Path
+) -> None:
+    from flexarm_ros.control.tuning import load_frf_plants
+
+    files = [str(_frf_file(tmp_path / f"frf_{mm}mm.npz", _frf_estimate(
+        DEMO_LINES, _rom_frf(mm / 1000.0, DEMO_LINES)), load_position=mm / 1000.0))
+        for mm in (190, 200)]
+    expected = tune(load_frf_plants(files), ["S:1.4"], design=_design(), region=False)
+    assert expected.applicable, expected.reason
+    _start(procs, tuner={"plants__family": False})
+    answer = _call_tune(probe)
+    assert not answer.success and "No plant configured" in answer.message, answer.message
+
+    # a file that cannot be read: refused with the reason, the node keeps its (empty) set
+    missing = str(tmp_path / "no_such_frf.npz")
+    ok = probe.set_parameters("tuner", {"plants.frf_files": [files[0], missing]}, atomic=True)
+    assert ok.successful, ok.reason
+    answer = _call_tune(probe, service="/tuner/load_frf")
+    assert not answer.success
+    assert "no_such_frf.npz" in answer.message and "unchanged (0 plant(s))" in answer.message
+    assert not _call_tune(probe).success  # still no plant
+
+    ok = probe.set_parameters("tuner", {"plants.frf_files": files}, atomic=True)
+    assert ok.successful, ok.reason
+    answer = _call_tune(probe, service="/tuner/load_frf")
+    assert answer.success, answer.message
+    assert "2 plant(s)" in answer.message
+    answer = _call_tune(probe)
+    assert answer.success, answer.message
+    assert probe.get_parameters("velocity_controller", GAINS) == {"gains.p": expected.kp,
+                                                                  "gains.i": expected.ki}
+    # the tuner process is the one started above: no restart to change its plant set
+    assert procs.log("tuner").count("tuner: 0 plant(s)") == 1
