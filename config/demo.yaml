@@ -52,7 +52,11 @@ frf_estimator:
     reliable_inputs: true
 tuner:
   ros__parameters:
-    constraints: ["S:1.4"]          # Ms = ||S||_inf < 1.4 on every measured plant (eq. 48)
+    constraints: ["S:1.399"]        # Ms = ||S||_inf < 1.4 on every measured plant (eq. 48),
+                                    # less 0.07 %: the 12.57 rad/s lines sample the ~49 rad/s
+                                    # wide coupling-mode peak of |S| (2690 rad/s), and between
+                                    # them the ROM's peak was 0.04 % above the lines' (1.4004
+                                    # against 1.3999); the summary reports both
 recorder:
   ros__parameters:
     storage: mcap
@@ -72,7 +76,17 @@ flexarm_demo:
   ros__parameters:
     load_positions: [0.18, 0.185, 0.19, 0.195, 0.2]   # [m] the paper's grid (eq. 46)
     start_timeout: 90.0             # [s] wall time for the nodes to come up
-    identification_timeout: 600.0   # [s] wall time per load position
+    identification_timeout: 600.0   # [s] wall time per experiment
+    low_frequency:                  # a second experiment per load position (excitation
+                                    # parameters, set for it): the low-frequency |S| peak of the
+                                    # tuned PI loop on the rigid body (omega ~ sqrt(ki / J),
+                                    # 2.9 rad/s at 200 mm, half-power width 9.4 rad/s) lies
+                                    # below the main grid's first line (2 Hz = 12.57 rad/s):
+      period_samples: 12500         # 2.5 s period: lines 0.4 Hz = 2.51 rad/s apart, the first
+                                    # below the peak and at least two within its width
+      band_hz: [0.4, 4.0]           # [Hz] up to the main grid (merged per position below it)
+      periods: 2                    # averaged periods M (the variance needs two)
+      transient_periods: 1          # the starting loop's slowest pole decays in ~1.3 s
     settle_time: 3.0                # [s] sim time with the tuned gains before the velocity
                                     # step: its offline prediction starts from equilibrium, and
                                     # with 0.5 s the residual motion left by the identification

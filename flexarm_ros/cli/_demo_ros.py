@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -152,9 +153,9 @@ class Orchestrator:
                               - position) < 1e-12,
                   30.0, f"plant_sim to report load position {position!r} m")
 
-    def identify(self, out: Path, position: float, timeout: float) -> Path:
+    def identify(self, out: Path, position: float, timeout: float, tag: str = "") -> Path:
         mm = round(position * 1000.0, 3)
-        frf_file = out / "frf" / f"frf_{mm:g}mm.npz"
+        frf_file = out / "frf" / f"frf_{mm:g}mm{tag}.npz"
         frf_file.parent.mkdir(parents=True, exist_ok=True)
         self.set_load_position(position)
         self.set_params("frf_estimator", {"output_file": str(frf_file),
@@ -238,12 +239,25 @@ class Orchestrator:
         # thinned record would read as gaps to the analysis). Gain changes are in the bag's
         # /parameter_events.
         self.set_params("velocity_controller", {"state.publish_every": 0})
-        files = [self.identify(out, p, float(settings.get("identification_timeout", 600.0)))
-                 for p in positions]
+        timeout = float(settings.get("identification_timeout", 600.0))
+        main = [self.identify(out, p, timeout) for p in positions]
+        files = main
+        low = settings.get("low_frequency") or {}
+        if low:
+            # The low-frequency |S| peak of the PI loop lies below the main grid's first line:
+            # a second experiment with a longer period puts lines there (demo.yaml
+            # low_frequency), positions in reverse order (the plant stays where it is).
+            self.set_params("excitation", {k: v for k, v in low.items()})
+            self.stages.say(f"low-frequency experiments: {low}")
+            lows = {p: self.identify(out, p, timeout, tag="_low") for p in reversed(positions)}
+            files = [_merge(f, lows[p]) for p, f in zip(positions, main)]
         self.stages.begin("tuning")
         result = self.tune(files)
         kp, ki = result["controller_gains"]["gains.p"], result["controller_gains"]["gains.i"]
         self.stages.say(f"controller now runs kp = {kp:.6g}, ki = {ki:.6g}")
+        for warning in result.get("coverage_warnings", []):
+            self.stages.say(f"WARNING: {warning}")
+        checks = self.check_gains(files, positions)
         ms = _ms_per_plant(result, len(positions))
         # Worst case: the largest Ms (ties, within 1e-3, go to the larger load position, the
         # paper's worst case: the first resonance lowest, the most phase lag).
@@ -263,9 +277,40 @@ class Orchestrator:
             "worst_case_position_mm": round(worst * 1000.0, 3),
             "validation": validation,
             "frf_files": [str(f) for f in files],
-            "tuning": {k: result.get(k) for k in ("binding_plant", "binding_frequency",
-                                                   "criterion", "constraints") if k in result},
+            "tuning": {k: result.get(k) for k in ("binding", "criterion", "constraints")
+                       if k in result},
+            # each binding/near-binding peak of the design: inside the measured band? resolved?
+            "peak_coverage": result.get("peak_coverage", []),
+            "coverage_warnings": result.get("coverage_warnings", []),
+            "binding_measured": all(p.get("covered") for p in result.get("peak_coverage", [])),
+            **checks,
         }
+
+    def check_gains(self, files: list[Path], positions: list[float]) -> dict[str, Any]:
+        """Ms of the gains that run: on the measured lines and on a dense grid of the ROMs."""
+        from flexarm_ros.control.tuning import (  # noqa: PLC0415 (scipy: only here)
+            CONTROLLER_PARAMETERS,
+            check_discrete_loop,
+            controller_design_from_parameters,
+            family_plants,
+        )
+        from flexarm_ros.io.frf_file import load_frf  # noqa: PLC0415
+
+        names = ["sample_rate", *CONTROLLER_PARAMETERS]
+        design = controller_design_from_parameters(self.get_params("velocity_controller", names))
+        lines = []
+        for f in files:
+            data = load_frf(f)
+            row = data.output_index("motor_velocity")
+            keep = data.valid[row]
+            w = data.omega[keep]
+            sens = 1.0 / (1.0 + design.frequency_response(w, discrete=True) * data.frf[row, keep])
+            lines.append(float(np.max(np.abs(sens))))
+        config = self.graph.config_dir / "plant_sim.yaml"
+        roms = {round(float(p.metadata["load_position"]), 6): p for p in family_plants(config)}
+        dense = [check_discrete_loop(roms[round(p, 6)], design, ["S:1.4"]).norms[0][1]
+                 if round(p, 6) in roms else math.nan for p in positions]
+        return {"ms_measured_lines": lines, "ms_rom_dense": dense}
 
     def stop_recorder(self) -> None:
         if self.services["/recorder/stop"].service_is_ready():
@@ -276,6 +321,14 @@ class Orchestrator:
             self.node.destroy_node()
         finally:
             rclpy.try_shutdown()
+
+
+def _merge(main: Path, low: Path) -> Path:
+    """``frf_<mm>mm.npz`` + ``frf_<mm>mm_low.npz`` -> ``frf_<mm>mm_merged.npz`` (merge_frf)."""
+    from flexarm_ros.io.frf_file import load_frf, merge_frf, save_frf  # noqa: PLC0415
+
+    return save_frf(main.with_name(main.stem + "_merged.npz"),
+                    merge_frf(load_frf(main), load_frf(low)))
 
 
 def _ms_per_plant(result: dict[str, Any], count: int) -> list[float]:

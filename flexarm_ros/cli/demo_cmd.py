@@ -227,8 +227,19 @@ def _print_summary(s: dict[str, Any]) -> None:
     print("=== flexarm demo summary ===")
     print(f"gains: kp = {_fmt(s.get('kp'), '.6g')} N m s/rad, ki = {_fmt(s.get('ki'), '.6g')} N m/rad"
           f" (feasible: {s.get('feasible')})")
-    for mm, ms in zip(s.get("load_positions_mm", []), s.get("ms", [])):
-        print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')}")
+    dense = s.get("ms_rom_dense") or [math.nan] * len(s.get("ms", []))
+    lines = s.get("ms_measured_lines") or [math.nan] * len(s.get("ms", []))
+    for mm, ms, on_lines, on_rom in zip(s.get("load_positions_mm", []), s.get("ms", []), lines,
+                                        dense):
+        print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')} (tuner), {_fmt(on_lines, '.4f')} on the "
+              f"measured lines, {_fmt(on_rom, '.4f')} on a dense grid of the ROM")
+    for p in s.get("peak_coverage", []):
+        print(f"  peak {p['plant']} {p['constraint']} at {p['frequency']:.4g} rad/s "
+              f"(|S|/gamma {p['ratio']:.4f}): "
+              + ("measured, resolved" if p["covered"] else
+                 ("OUTSIDE the measured band" if not p["in_band"] else "NOT resolved"))
+              + f" (band {p['band'][0]:.4g}-{p['band'][1]:.4g} rad/s, line spacing "
+              f"{_fmt(p['line_spacing'], '.4g')}, width {_fmt(p['width'], '.4g')} rad/s)")
     for key, label in (("step", "velocity step"), ("disturbance", "input-disturbance step")):
         f = s.get(key) or {}
         over = f.get("overshoot")

@@ -98,6 +98,7 @@ __all__ = [
     "LoopCurve",
     "PeakCoverage",
     "TuningResult",
+    "check_discrete_loop",
     "controller_design_from_parameters",
     "family_plants",
     "fit_frf_plants",
@@ -1404,6 +1405,29 @@ def _discrete_check(
         results.append((con.name, best, best_w))
         passed = passed and best <= con.gamma * (1.0 + VERIFY_RTOL)
     return DiscreteCheck(name, radius, bool(stable), tuple(results), bool(passed))
+
+
+def check_discrete_loop(
+    plant: Plant,
+    design: ControllerDesign,
+    constraints: Sequence[Constraint | str] = DEFAULT_CONSTRAINTS,
+    *,
+    name: str = "",
+) -> DiscreteCheck:
+    """Norms and poles of the discrete loop that runs: ``design`` (with its gains) on ``plant``.
+
+    The ZOH model of the ``torque -> motor_velocity`` path at ``design.dt`` (the lock-step
+    loop), swept on a dense grid up to pi/T with clusters at every lightly damped pole and
+    zoomed at the peaks: the model's values, independent of any FRF line grid.
+
+    Returns
+    -------
+    DiscreteCheck
+        ``norms`` = ``(constraint name, max |W S_*|, frequency [rad/s])`` per constraint.
+    """
+    cons = tuple(parse_constraint(c) if isinstance(c, str) else c for c in constraints)
+    dp, _ = _discrete_lockstep(velocity_path(plant), design.dt)
+    return _discrete_check(name or plant_label(plant), dp, design, cons, [])
 
 
 # --------------------------------------------------------------------------------------------

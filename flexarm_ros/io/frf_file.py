@@ -45,6 +45,7 @@ __all__ = [
     "FrfData",
     "FrfFlag",
     "load_frf",
+    "merge_frf",
     "save_frf",
 ]
 
@@ -297,6 +298,65 @@ class FrfData:
         if self.lines is not None:
             arrays["lines"] = self.lines
         return arrays
+
+
+def merge_frf(*frfs: FrfData) -> FrfData:
+    """One FRF of a plant from experiments with different line grids.
+
+    For example a main multisine (fine lines over the whole band) and a low-frequency
+    experiment with a longer period, whose lines lie below the main one's first line. The
+    first FRF keeps all its lines; each further FRF adds its lines outside the band ``[first
+    line, last line]`` of those before it (so the grid stays strictly increasing and a line is
+    never measured twice).
+
+    Parameters
+    ----------
+    *frfs : FrfData
+        At least one FRF; all with the same sample rate, input and outputs (names and units)
+        and the same load position (or None).
+
+    Returns
+    -------
+    FrfData
+        ``periods`` = the smallest M; ``lines``/``period_samples`` None (the periods differ);
+        ``metadata`` = ``{"merged": [metadata of each FRF, with its band and period]}``.
+
+    Raises
+    ------
+    IdentificationError
+        If there is no FRF or they do not describe the same measurement set-up.
+    """
+    if not frfs:
+        _fail("merge_frf needs at least one FRF.")
+    first = frfs[0]
+    for other in frfs[1:]:
+        for what in ("sample_rate", "input_name", "output_names", "output_units"):
+            if getattr(other, what) != getattr(first, what):
+                _fail(f"merge_frf: the FRFs differ in {what}: {getattr(first, what)!r} and "
+                      f"{getattr(other, what)!r}.")
+        if other.load_position != first.load_position:
+            _fail(f"merge_frf: the FRFs are of different load positions "
+                  f"{first.load_position!r} and {other.load_position!r} m.")
+    omega, frf, variance, flags = first.omega, first.frf, first.variance, first.flags
+    for other in frfs[1:]:
+        add = (other.omega < omega[0]) | (other.omega > omega[-1])
+        omega = np.concatenate([omega, other.omega[add]])
+        frf = np.concatenate([frf, other.frf[:, add]], axis=1)
+        variance = np.concatenate([variance, other.variance[:, add]], axis=1)
+        flags = np.concatenate([flags, other.flags[:, add]], axis=1)
+        order = np.argsort(omega, kind="stable")
+        omega, frf, variance, flags = omega[order], frf[:, order], variance[:, order], \
+            flags[:, order]
+    parts = [{"omega_min": float(f.omega[0]), "omega_max": float(f.omega[-1]),
+              "periods": f.periods, "period_samples": f.period_samples, **f.metadata}
+             for f in frfs]
+    return FrfData(
+        omega=omega, frf=frf, variance=variance, flags=flags,
+        periods=min(f.periods for f in frfs), sample_rate=first.sample_rate,
+        input_name=first.input_name, output_names=first.output_names,
+        input_unit=first.input_unit, output_units=first.output_units,
+        load_position=first.load_position, metadata={"merged": parts},
+    )
 
 
 def save_frf(path: str | Path, data: FrfData) -> Path:

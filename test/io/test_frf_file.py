@@ -148,3 +148,30 @@ def test_frf_estimate_to_file_and_fit(tmp_path: Path) -> None:
     assert fit.modes.damping[0] == pytest.approx(zeta, rel=1e-7)
     assert fit.plant is not None
     assert fit.plant.output_units == ("m",)
+
+
+def _grid_frf(omega: np.ndarray, *, periods: int, load: float | None = 0.19) -> FrfData:
+    frf = np.vstack([1.0 / (1j * omega), 2.0 / (1j * omega)])
+    return FrfData(omega=omega, frf=frf, variance=np.abs(frf) ** 2 * 1e-4, periods=periods,
+                   sample_rate=5000.0, output_names=("motor_velocity", "arm_acceleration"),
+                   output_units=("rad/s", "m/s^2"), load_position=load,
+                   metadata={"experiment": {"run": periods}})
+
+
+def test_merge_adds_the_low_frequency_lines_below_the_main_band() -> None:
+    from flexarm_ros.io.frf_file import merge_frf
+
+    main = _grid_frf(4.0 * np.pi * np.arange(1, 11), periods=4)  # 12.57 ... 125.7 rad/s
+    low = _grid_frf(0.8 * np.pi * np.arange(1, 11), periods=2)  # 2.51 ... 25.1 rad/s
+    merged = merge_frf(main, low)
+    below = low.omega[low.omega < main.omega[0]]  # 2.51 ... 10.05: 4 lines
+    np.testing.assert_array_equal(merged.omega, np.concatenate([below, main.omega]))
+    np.testing.assert_array_equal(merged.frf[:, :4], low.frf[:, :4])
+    np.testing.assert_array_equal(merged.frf[:, 4:], main.frf)  # the main lines are kept
+    np.testing.assert_array_equal(merged.variance[:, 4:], main.variance)
+    assert merged.periods == 2 and merged.lines is None and merged.load_position == 0.19
+    assert [m["omega_min"] for m in merged.metadata["merged"]] == [main.omega[0], low.omega[0]]
+    with pytest.raises(IdentificationError, match="different load positions"):
+        merge_frf(main, _grid_frf(low.omega, periods=2, load=0.2))
+    with pytest.raises(IdentificationError, match="at least one"):
+        merge_frf()
