@@ -14,10 +14,11 @@ tuner:
                                    # target's sample rate
     target_node: velocity_controller
     timeout: 5.0                   # [s] wall time for the target's parameter services
-    plants:                        # read-only: the plant set is loaded at start-up
+    plants:                        # read-only but frf_files: the plant set is loaded at start-up
+                                   # and again by ~/load_frf (set frf_files first)
       family: true                 # the ROM family of plant_config's model block (eq. 46)
       plant_config: ""             # "" = the installed config/plant_sim.yaml
       # model_files: [a.npz, b.npz]   NPZ plant files (torque -> motor_velocity)
-      # frf_files: [frf_180.npz]      FRF files (flexarm_ros.io.frf_file)
+      # frf_files: [frf_180.npz]      FRF files (flexarm_ros.io.frf_file); live, see ~/load_frf
       frf_topic: ""                # live FRF, e.g. frf_estimator/frf; "" = none
       confidence: 0.95             # level of the FRF confidence discs

@@ -123,6 +123,14 @@ def _call_tune(probe: Probe, timeout: float = 60.0, service: str = "/tuner/tune"
     return future.result()
 
 
+def _wait_for_tuner(probe: Probe, timeout: float = 120.0) -> None:
+    """Wait until the tuner serves ~/tune (its start-up imports take long on a loaded machine)."""
+    from std_srvs.srv import Trigger
+
+    client = probe.node.create_client(Trigger, "/tuner/tune")
+    probe.spin_until(client.service_is_ready, timeout, "the tuner's services")
+
+
 def _last_result(probe: Probe, store: list[tuple[float, Any]], count: int) -> dict[str, Any]:
     probe.spin_until(lambda: len(store) >= count, 10.0, f"{count} /tuner/result message(s)")
     return json.loads(store[-1][1].data)
@@ -386,6 +394,7 @@ def test_a_live_frf_gives_the_gains_of_the_same_frf_in_a_file(
     pub.publish(frf_message(est))
     results = probe.record("/tuner/result", String, _qos(latched=True))
     _start(procs, tuner={"plants__family": False, "plants__frf_topic": "frf_estimator/frf"})
+    _wait_for_tuner(probe)
     probe.spin_until(lambda: pub.get_subscription_count() >= 1, 30.0, "the tuner's FRF reader")
     probe.spin_for(0.5)
     answer = _call_tune(probe)
@@ -408,6 +417,7 @@ def test_load_frf_replaces_the_plant_set_at_run_time(
     expected = tune(load_frf_plants(files), ["S:1.4"], design=_design(), region=False)
     assert expected.applicable, expected.reason
     _start(procs, tuner={"plants__family": False})
+    _wait_for_tuner(probe)
     answer = _call_tune(probe)
     assert not answer.success and "No plant configured" in answer.message, answer.message
 
