@@ -117,7 +117,11 @@ def test_demo_completes_and_report_agrees_with_summary(demo_run) -> None:  # noq
     assert 0.0 < sum(stages.values()) <= summary["wall_seconds"] + 0.5
     assert sum(stages.values()) > 0.9 * summary["wall_seconds"], (stages, summary["wall_seconds"])
     idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
-    assert sorted(round(e["load_position"], 3) for e in idents) == [0.18, 0.185, 0.19, 0.195, 0.2]
+    grid = [0.18, 0.185, 0.19, 0.195, 0.2]
+    for period in (2500, 12500):  # the main and the low-frequency experiment at each position
+        assert sorted(round(e["load_position"], 3) for e in idents
+                      if e["period_samples"] == period) == grid, period
+    assert len(idents) == 10
     # the tuner's gains reached the controller as one parameter event, P and I together
     from flexarm_ros.io.bags import read_bag
 
@@ -138,6 +142,17 @@ def test_demo_gains_meet_ms_on_all_roms(demo_run) -> None:  # noqa: ANN001
     assert max(peaks) <= 1.4 + 1e-3, peaks
     assert max(peaks) > 1.3, peaks  # the design is not trivially detuned
     assert summary["ms"] == pytest.approx(peaks, abs=5e-3)  # measured-FRF design vs models
+    # the summary's own figures: the ROM on a dense grid (an independent sweep here) and the
+    # measured lines, both within Ms 1.4
+    assert summary["ms_rom_dense"] == pytest.approx(peaks, rel=1e-4)
+    assert max(summary["ms_rom_dense"]) <= 1.4
+    assert len(summary["ms_measured_lines"]) == 5 and max(summary["ms_measured_lines"]) <= 1.4
+    # every binding/near-binding peak of the design lies on measured, resolving lines
+    peaks_checked = summary["peak_coverage"]
+    assert peaks_checked and all(p["in_band"] and p["resolved"] for p in peaks_checked), \
+        peaks_checked
+    assert summary["binding_measured"] is True and summary["coverage_warnings"] == []
+    assert any(p["frequency"] < 12.0 for p in peaks_checked)  # the low-frequency peak: measured
 
 
 def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001
@@ -201,16 +216,19 @@ def test_bag_analysis_reproduces_online_frfs_and_resonances(demo_run) -> None:  
     assert proc.returncode == 0, proc.stderr[-3000:]
     analysis = json.loads((out / "report" / "analysis.json").read_text())
     idents = [e for e in analysis["experiments"] if e["type"] == "identification"]
-    assert len(idents) == 5
+    assert len(idents) == 10  # main and low-frequency experiment at each of five positions
     for exp in idents:
         mm = round(1000.0 * exp["load_position"], 3)
-        online = load_frf(out / "frf" / f"frf_{mm:g}mm.npz")
+        tag = "" if exp["period_samples"] == 2500 else "_low"
+        online = load_frf(out / "frf" / f"frf_{mm:g}mm{tag}.npz")
         offline = load_frf(out / "report" / exp["frf_file"])
         np.testing.assert_allclose(offline.omega, online.omega, rtol=1e-12)
         for name in online.output_names:
             a = online.frf[online.output_index(name)]
             b = offline.frf[offline.output_index(name)]
             assert np.max(np.abs(a - b) / np.abs(a)) < 1e-9, (mm, name)
+        if tag:
+            continue  # 0.4-4 Hz: below the first resonance
         modes = exp["fit"]["modes"]
         for mode in modes[:2]:
             assert abs(mode["rom_relative_error"]) < 5e-3, (mm, mode)

@@ -7,14 +7,19 @@ them over ROS interfaces only (parameters, services, topics):
 
 1. identification: for each load position of the design grid (``load_position`` set live on
    ``plant_sim``), a multisine experiment with the excitation at the torque input; the
-   ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration;
+   ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration; then a
+   low-frequency experiment per position (``demo.yaml`` ``low_frequency``: a longer period, so
+   that lines lie where the PI loop's low-frequency |S| peak is), merged with the main FRF
+   below its first line (``frf_<mm>mm_merged.npz``);
 2. tuning: the ``tuner`` (running from the start, with no plant) takes the measured FRFs
-   (``plants.frf_files`` + ``tuner/load_frf``), then ``tuner/tune`` computes the H-infinity region for all measured FRFs (Ms < 1.4) and sets
-   ``gains.p`` and ``gains.i`` on the controller in one atomic request;
+   (``plants.frf_files`` + ``tuner/load_frf``), then ``tuner/tune`` computes the H-infinity
+   region for all measured FRFs (Ms < 1.4) and sets ``gains.p`` and ``gains.i`` on the
+   controller in one atomic request;
 3. validation: a velocity step and a step input disturbance (the controller's built-in test
    signals) at the worst-case load position, recorded;
 4. the recorder closes the bag, ``flexarm analyze`` writes the HTML report, and a summary is
-   printed and written to ``DIR/summary.json``.
+   printed and written to ``DIR/summary.json`` (with Ms on the measured lines and on a dense
+   grid of the ROM, and where the design binds: ``peak_coverage``).
 
 Everything the nodes use comes from the config directory (``config/<node>.yaml`` plus the
 per-node overrides of ``config/demo.yaml``). Ctrl-C stops every node cleanly and keeps the bag.

@@ -38,7 +38,11 @@ __all__ = ["FRF_QUANTITIES", "decode_frf_message", "frf_message"]
 FRF_QUANTITIES = ("omega", "re", "im", "variance", "flags")
 
 
-def frf_message(estimate: Any, *, load_position: float | None = None) -> Float64MultiArray:  # noqa: ANN401
+def frf_message(
+    estimate: Any,  # noqa: ANN401 - an FrfEstimate or any object with its fields
+    *,
+    load_position: float | None = None,
+) -> Float64MultiArray:
     """Encode an FRF estimate (layout in the module docstring).
 
     Parameters

@@ -44,7 +44,8 @@ Topics
     norms per plant, margins, binding pair, infeasibility report, region envelope, timings,
     ``peak_coverage``, ``coverage_warnings``) plus ``status`` (``applied`` | ``empty_region`` |
     ``not_verified`` | ``rejected`` | ``target_unavailable`` | ``no_plants`` | ``error``),
-    ``applied`` (bool), ``target``, ``message`` and ``controller_reason`` (the target's rejection reason or '').
+    ``applied`` (bool), ``target``, ``message`` and ``controller_reason`` (the target's
+    rejection reason or '').
 ``plants.frf_topic`` (std_msgs/Float64MultiArray, subscribed when the parameter is not empty;
     reliable, transient local): the live FRF of ``frf_estimator`` (``frf_estimator/frf``,
     layout ``[quantity, output, line]`` with its sample rate, documented and decoded in
