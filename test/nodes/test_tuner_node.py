@@ -365,6 +365,7 @@ def test_the_live_frf_topic_is_a_plant_of_the_set(procs: Processes, probe: Probe
     expected = tune([frf_plant(data, name="live FRF")], ["S:1.4"], design=_design(),
                     region=False)
     assert expected.applicable
+    _wait_for_tuner(probe)
     probe.spin_until(lambda: pub.get_subscription_count() >= 1, 30.0, "the tuner's FRF reader")
     probe.spin_for(0.5)
     answer = _call_tune(probe)
