@@ -40,7 +40,7 @@ Topics (all relative)
     the second on; reliable, transient local, depth 1)
     The FRF with its variance, flags, sample rate, number of averaged periods and load
     position; layout ``[quantity, output, line]``, documented (and encoded and decoded) in
-    :mod:`flexarm_ros.nodes.frf_wire`.
+    :mod:`flexarm_ros.nodes._frf_wire`.
 ``~/summary`` (std_msgs/String, published with every ``~/frf``; reliable, transient local)
     JSON: ``run``, ``final``, ``periods_averaged`` (M), ``periods_completed``,
     ``transient_periods``, ``sample_rate``, ``period_samples``, ``lines`` (L),
@@ -93,7 +93,7 @@ from flexarm_ros.ident import FrfEstimate, MultisineDesign, StreamingFrf
 from flexarm_ros.io.frf_file import save_frf
 from flexarm_ros.nodes._common import declare, run_node, stamp_to_ns
 from flexarm_ros.nodes.excitation import design_qos
-from flexarm_ros.nodes.frf_wire import FRF_QUANTITIES, frf_message
+from flexarm_ros.nodes._frf_wire import FRF_QUANTITIES, frf_message
 
 __all__ = [
     "FRF_QUANTITIES",

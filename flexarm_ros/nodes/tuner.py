@@ -49,7 +49,7 @@ Topics
 ``plants.frf_topic`` (std_msgs/Float64MultiArray, subscribed when the parameter is not empty;
     reliable, transient local): the live FRF of ``frf_estimator`` (``frf_estimator/frf``,
     layout ``[quantity, output, line]`` with its sample rate, documented and decoded in
-    :mod:`flexarm_ros.nodes.frf_wire`); the latest message is one more plant of the set
+    :mod:`flexarm_ros.nodes._frf_wire`); the latest message is one more plant of the set
     ("live FRF", output ``motor_velocity``), built exactly as an FRF file is
     (:func:`flexarm_ros.control.tuning.frf_plant`: the same gains to rounding).
 
@@ -103,7 +103,7 @@ from flexarm_ros.control.tuning import (
 )
 from flexarm_ros.errors import ConfigError, FlexarmError
 from flexarm_ros.nodes._common import declare, run_node
-from flexarm_ros.nodes.frf_wire import decode_frf_message
+from flexarm_ros.nodes._frf_wire import decode_frf_message
 
 __all__ = ["RESULT_PARAMETERS", "TunerNode", "main"]
 

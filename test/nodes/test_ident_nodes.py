@@ -118,7 +118,7 @@ def _frf_array(msg: Float64MultiArray) -> tuple[np.ndarray, list[str], list[str]
     """(5, p, L) block of a ~/frf message and its quantity and output labels."""
     dims = msg.layout.dim
     assert [d.label.split("=")[0] for d in dims[:2]] == ["quantity", "output"]
-    # "line;sample_rate=<Hz>;periods=<M>[;load_position=<m>]" (flexarm_ros.nodes.frf_wire)
+    # "line;sample_rate=<Hz>;periods=<M>[;load_position=<m>]" (flexarm_ros.nodes._frf_wire)
     line, *facts = dims[2].label.split(";")
     assert line == "line" and facts[0] == f"sample_rate={float(FS)!r}", dims[2].label
     assert facts[1].startswith("periods=") and int(facts[1].split("=")[1]) >= 1, dims[2].label

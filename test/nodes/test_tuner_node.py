@@ -327,7 +327,7 @@ DEMO_LINES = 2.0 * math.pi * 2.0 * np.arange(1, 1246)
 
 
 def test_live_frf_message_decodes_to_the_estimator_arrays() -> None:
-    from flexarm_ros.nodes.frf_wire import decode_frf_message, frf_message
+    from flexarm_ros.nodes._frf_wire import decode_frf_message, frf_message
 
     omega = np.geomspace(1.0, 1e4, 40)
     resp = 1.0 / (1j * omega * 0.044)
