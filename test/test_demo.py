@@ -133,6 +133,8 @@ def test_demo_completes_and_report_agrees_with_summary(demo_run) -> None:  # noq
 
 
 def test_demo_gains_meet_ms_on_all_roms(demo_run) -> None:  # noqa: ANN001
+    from flexarm_ros.io import load_frf
+
     out, proc = demo_run
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -152,7 +154,10 @@ def test_demo_gains_meet_ms_on_all_roms(demo_run) -> None:  # noqa: ANN001
     assert peaks_checked and all(p["in_band"] and p["resolved"] for p in peaks_checked), \
         peaks_checked
     assert summary["binding_measured"] is True and summary["coverage_warnings"] == []
-    assert any(p["frequency"] < 12.0 for p in peaks_checked)  # the low-frequency peak: measured
+    # the design binds where the 200 mm FRF has lines (the low-frequency experiment's band)
+    binding = summary["tuning"]["binding"]["frequency"]
+    merged = [load_frf(f) for f in summary["frf_files"]]
+    assert all(f.omega[0] < binding < f.omega[-1] for f in merged), binding
 
 
 def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001

@@ -332,8 +332,8 @@ def _merge(main: Path, low: Path) -> Path:
 
 
 def _ms_per_plant(result: dict[str, Any], count: int) -> list[float]:
-    """Peak |S| per plant (in the tuner's plant order) from the tuner's verification."""
-    names = [p.get("name") for p in result.get("plants", [])]
+    """Peak |S| per measured plant (in the tuner's order) from the tuner's verification."""
+    names = [p.get("name") for p in result.get("plants", []) if p.get("kind") == "frf"]
     ms = {n.get("plant"): float(n["norm"]) for n in result.get("norms", [])
           if n.get("kind") == "S" and n.get("norm") is not None}
     values = [ms.get(name, math.nan) for name in names]

@@ -11,9 +11,9 @@ them over ROS interfaces only (parameters, services, topics):
    low-frequency experiment per position (``demo.yaml`` ``low_frequency``: a longer period, so
    that lines lie where the PI loop's low-frequency |S| peak is), merged with the main FRF
    below its first line (``frf_<mm>mm_merged.npz``);
-2. tuning: the ``tuner`` (running from the start, with no plant) takes the measured FRFs
+2. tuning: the ``tuner`` (running from the start on the ROM family) takes the measured FRFs
    (``plants.frf_files`` + ``tuner/load_frf``), then ``tuner/tune`` computes the H-infinity
-   region for all measured FRFs (Ms < 1.4) and sets ``gains.p`` and ``gains.i`` on the
+   region for the measured FRFs and the ROMs (Ms < 1.4) and sets ``gains.p`` and ``gains.i`` on the
    controller in one atomic request;
 3. validation: a velocity step and a step input disturbance (the controller's built-in test
    signals) at the worst-case load position, recorded;
@@ -154,9 +154,11 @@ def run(args: argparse.Namespace) -> int:
         graph.start("excitation")
         graph.start("frf_estimator")
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
-        # no plant until the FRFs are measured: the orchestrator sets plants.frf_files and
-        # calls ~/load_frf (one tuner process for the whole run)
-        graph.start("tuner", "-p", "plants.family:=false")
+        # the ROM family (tuner.yaml plants.family) until the FRFs are measured: the
+        # orchestrator then sets plants.frf_files and calls ~/load_frf (one tuner process for
+        # the whole run). The design meets Ms on the measured lines AND on the models (dense
+        # grids): the lines alone let the optimum put a sharp |S| peak between two lines.
+        graph.start("tuner")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
         orchestrator = Orchestrator(graph, stages)

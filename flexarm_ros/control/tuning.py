@@ -756,7 +756,8 @@ class PeakCoverage:
     width : float
         Half-power width [rad/s] of the peak: the interval around it where the bump above
         its floor (the higher of the two minima that bound it) stays above ``1/sqrt(2)`` of its
-        height (for a resonance on a flat floor: its half-power bandwidth ``2 zeta omega``).
+        height (for a resonance on a flat floor: its half-power bandwidth ``2 zeta omega``),
+        at most ``frequency / M`` (``M`` the peak value; see :func:`peak_coverage`).
     line_spacing : float or None
         Distance [rad/s] between the measured lines on either side of the peak (the larger
         one when the peak is on a line); None outside the band.
@@ -844,6 +845,7 @@ def peak_coverage(
     plant: str = "",
     constraint: str = "",
     near: float = NEAR_BINDING,
+    gamma: float = 1.0,
 ) -> tuple[PeakCoverage, ...]:
     """Check the binding and near-binding peaks of one plant/constraint against its lines.
 
@@ -860,6 +862,12 @@ def peak_coverage(
         Labels.
     near : float
         Peaks (local maxima) with ``ratio >= 1 - near`` are checked.
+    gamma : float
+        The constraint's bound: the peak value is ``M = ratio gamma``. The width is the
+        smaller of the half-power width seen on ``omega`` and ``omega_peak / M``, the
+        half-power width ``2 zeta omega`` of a closed-loop pole pair whose peak is
+        ``M ~ 1 / (2 zeta)``: lines too coarse for the peak show it wider than it is (the
+        optimum can sit on a line next to a gap, the true peak inside the gap).
 
     Returns
     -------
@@ -885,6 +893,8 @@ def peak_coverage(
         level = floor + (r[i] - floor) / math.sqrt(2.0)  # half power of the bump
         width = _crossing(w, r, int(i), hi, level) - _crossing(w, r, int(i), lo, level)
         freq = float(w[i])
+        if r[i] * gamma > 1.0:
+            width = min(width, freq / (r[i] * gamma))  # from the damping: 2 zeta w ~ w / M
         in_band = band[0] - span <= freq <= band[1] + span
         spacing = None
         if in_band and m.size >= 2:
@@ -925,7 +935,8 @@ def _coverage(
         omega = physical_frequency(nu, dt) if dt is not None else nu
         for con in problem.constraints:
             ratio = np.abs(con.weight_response(nu) * values[con.kind]) / con.gamma
-            out.extend(peak_coverage(omega, ratio, lines, plant=name, constraint=con.name))
+            out.extend(peak_coverage(omega, ratio, lines, plant=name, constraint=con.name,
+                                     gamma=con.gamma))
     return tuple(out)
 
 

@@ -501,3 +501,24 @@ def test_the_result_says_where_the_design_binds_outside_the_measured_lines(
     assert result.coverage_warnings == ()
     # model plants have no measured band: nothing to check
     assert tune([member], ["S:1.4"], design=design, region=False).peak_coverage == ()
+
+
+def test_a_sharp_peak_between_coarse_lines_is_not_taken_as_resolved() -> None:
+    # |S| of a closed-loop pole pair, zeta 0.29 at 3.07 rad/s (peak 1.78, half-power width
+    # ~1.8 rad/s), seen on lines 2.51 rad/s apart (the demo's first low-frequency grid): the
+    # sampled curve looks wide; the damping estimate w / M says it is not resolved.
+    def sens(w: np.ndarray) -> np.ndarray:
+        s = 1j * w
+        return np.abs(s**2 / (s**2 + 2 * 0.29 * 3.07 * s + 3.07**2))
+
+    lines = 0.8 * math.pi * np.arange(1, 11)
+    grid = np.concatenate([np.geomspace(lines[0] * 1e-3, lines[0], 61)[:-1], lines])
+    gamma = float(sens(lines).max())  # the design binds on the highest line
+    peaks = tuning.peak_coverage(grid, sens(grid) / gamma, lines, gamma=gamma)
+    assert [p.in_band for p in peaks] == [True]
+    assert not peaks[0].resolved and "between lines 2.513 rad/s apart" in peaks[0].warning()
+    fine = np.arange(0.05, 20.0, 0.05)
+    gamma = float(sens(fine).max())
+    (peak,) = tuning.peak_coverage(fine, sens(fine) / gamma, fine, gamma=gamma)
+    assert peak.resolved and peak.frequency == pytest.approx(3.07 / math.sqrt(1 - 2 * 0.29**2),
+                                                             rel=0.02)
