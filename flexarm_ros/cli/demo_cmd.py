@@ -7,13 +7,19 @@ them over ROS interfaces only (parameters, services, topics):
 
 1. identification: for each load position of the design grid (``load_position`` set live on
    ``plant_sim``), a multisine experiment with the excitation at the torque input; the
-   ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration;
-2. tuning: ``tuner/tune`` computes the H-infinity region for all measured FRFs (Ms < 1.4) and sets
-   ``gains.p`` and ``gains.i`` on the controller in one atomic request;
+   ``frf_estimator`` saves the averaged FRF of motor velocity and arm acceleration; then a
+   low-frequency experiment per position (``demo.yaml`` ``low_frequency``: a longer period, so
+   that lines lie where the PI loop's low-frequency |S| peak is), merged with the main FRF
+   below its first line (``frf_<mm>mm_merged.npz``);
+2. tuning: the ``tuner`` (running from the start on the ROM family) takes the measured FRFs
+   (``plants.frf_files`` + ``tuner/load_frf``), then ``tuner/tune`` computes the H-infinity
+   region for the measured FRFs and the ROMs (Ms < 1.4) and sets ``gains.p`` and ``gains.i`` on the
+   controller in one atomic request;
 3. validation: a velocity step and a step input disturbance (the controller's built-in test
    signals) at the worst-case load position, recorded;
 4. the recorder closes the bag, ``flexarm analyze`` writes the HTML report, and a summary is
-   printed and written to ``DIR/summary.json``.
+   printed and written to ``DIR/summary.json`` (with Ms on the measured lines and on a dense
+   grid of the ROM, and where the design binds: ``peak_coverage``).
 
 Everything the nodes use comes from the config directory (``config/<node>.yaml`` plus the
 per-node overrides of ``config/demo.yaml``). Ctrl-C stops every node cleanly and keeps the bag.
@@ -158,6 +164,11 @@ def run(args: argparse.Namespace) -> int:
         graph.start("excitation", *loop_args)
         graph.start("frf_estimator", *loop_args)
         graph.start("recorder", "-p", f"output:={out / 'bag'}")
+        # the ROM family (tuner.yaml plants.family) until the FRFs are measured: the
+        # orchestrator then sets plants.frf_files and calls ~/load_frf (one tuner process for
+        # the whole run). The design meets Ms on the measured lines AND on the models (dense
+        # grids): the lines alone let the optimum put a sharp |S| peak between two lines.
+        graph.start("tuner")
         from flexarm_ros.cli._demo_ros import Orchestrator
 
         orchestrator = Orchestrator(graph, stages, synchronous=not sync)
@@ -233,8 +244,19 @@ def _print_summary(s: dict[str, Any]) -> None:
     print("=== flexarm demo summary ===")
     print(f"gains: kp = {_fmt(s.get('kp'), '.6g')} N m s/rad, ki = {_fmt(s.get('ki'), '.6g')} N m/rad"
           f" (feasible: {s.get('feasible')})")
-    for mm, ms in zip(s.get("load_positions_mm", []), s.get("ms", [])):
-        print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')}")
+    dense = s.get("ms_rom_dense") or [math.nan] * len(s.get("ms", []))
+    lines = s.get("ms_measured_lines") or [math.nan] * len(s.get("ms", []))
+    for mm, ms, on_lines, on_rom in zip(s.get("load_positions_mm", []), s.get("ms", []), lines,
+                                        dense):
+        print(f"  Ms at {mm:.0f} mm: {_fmt(ms, '.4f')} (tuner), {_fmt(on_lines, '.4f')} on the "
+              f"measured lines, {_fmt(on_rom, '.4f')} on a dense grid of the ROM")
+    for p in s.get("peak_coverage", []):
+        print(f"  peak {p['plant']} {p['constraint']} at {p['frequency']:.4g} rad/s "
+              f"(|S|/gamma {p['ratio']:.4f}): "
+              + ("measured, resolved" if p["covered"] else
+                 ("OUTSIDE the measured band" if not p["in_band"] else "NOT resolved"))
+              + f" (band {p['band'][0]:.4g}-{p['band'][1]:.4g} rad/s, line spacing "
+              f"{_fmt(p['line_spacing'], '.4g')}, width {_fmt(p['width'], '.4g')} rad/s)")
     for key, label in (("step", "velocity step"), ("disturbance", "input-disturbance step")):
         f = s.get(key) or {}
         over = f.get("overshoot")
