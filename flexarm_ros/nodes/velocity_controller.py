@@ -51,7 +51,9 @@ Topics (all relative, SI units)
     ``joint_states`` sample it answers. Watchdog zeros repeat the stamp of the last sample
     received: a real-time drive applies them, a lock-step simulator (waiting for the command
     of a newer sample) ignores them as stale, so a stalled simulator is never advanced by them.
-``~/state`` (sensor_msgs/JointState, published; reliable keep-last 1000)
+``~/state`` (sensor_msgs/JointState, published; reliable keep-last 1000; start-up parameters
+    ``qos_overrides./velocity_controller/state.publisher.depth`` (also ``.history``,
+    ``.reliability``) override it, e.g. with a depth that holds a whole test run)
     A labelled per-sample record for bags: ``header.stamp`` = the sample's stamp, ``name`` =
     :data:`STATE_FIELDS`, ``position[i]`` = the value of field i (velocity, effort empty):
     ``reference`` r [rad/s], ``feedback`` y_m [rad/s], ``error`` e = r - y_m [rad/s],
@@ -126,6 +128,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
@@ -303,7 +306,13 @@ class VelocityControllerNode(Node):
         state_qos = QoSProfile(  # deep: a recorder may lag a few 100 ms behind a 5 kHz loop
             history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
         )
-        self._pub_state = self.create_publisher(JointState, "~/state", state_qos)
+        # qos_overrides./<node>/state.publisher.depth (start-up parameter): a history that holds
+        # a whole run, for a reader that must get every record (a keep-last writer drops the
+        # oldest unacknowledged samples).
+        self._pub_state = self.create_publisher(
+            JointState, "~/state", state_qos,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+        )
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self.create_subscription(
             JointState, "joint_states", self._on_joint_states,

@@ -114,21 +114,22 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._clients: dict[str, Any] = {}
+        self._subscriptions: list[Any] = []
 
     # ------------------------------------------------------------------ topics
     def record(self, topic: str, msg_type: type, qos: Any) -> list[tuple[float, Any]]:
         """Subscribe ``topic``; return the list that receives ``(time.monotonic(), msg)``."""
         store: list[tuple[float, Any]] = []
-        self.node.create_subscription(
+        self._subscriptions.append(self.node.create_subscription(
             msg_type, topic, lambda msg: store.append((time.monotonic(), msg)), qos
-        )
+        ))
         return store
 
     def subscribe(
         self, topic: str, msg_type: type, qos: Any, callback: Callable[[Any], None]
     ) -> None:
         """Subscribe ``topic`` with ``callback``."""
-        self.node.create_subscription(msg_type, topic, callback, qos)
+        self._subscriptions.append(self.node.create_subscription(msg_type, topic, callback, qos))
 
     def publisher(self, topic: str, msg_type: type, qos: Any) -> Any:
         """Create a publisher on ``topic``."""
@@ -175,6 +176,23 @@ class Probe:
         self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout,
                         f"{count} matched subscription(s) of {publisher.topic_name}")
         self.spin_for(0.3)
+
+    def wait_subscriptions_matched(self, topics: dict[str, int], timeout: float = 30.0) -> None:
+        """Wait until each of the probe's subscriptions on ``topics`` is matched with at least
+        the given number of publishers (DDS matching, not the graph), then 0.3 s more.
+
+        A volatile reader gets only what a writer publishes after the two matched, so a test
+        that asserts every sample of a topic waits for this before the node starts publishing.
+        """
+        def ready() -> bool:
+            for topic, n in topics.items():
+                subs = [s for s in self._subscriptions if s.topic_name == topic]
+                if not subs or min(s.get_publisher_count() for s in subs) < n:
+                    return False
+            return True
+
+        self.spin_until(ready, timeout, f"matched publishers {topics}")
+        self.spin_for(0.3)  # (the writer's side of the match may follow a moment later)
 
     # ------------------------------------------------------------- parameters
     def _client(self, node_name: str) -> Any:

@@ -49,6 +49,14 @@ KP = 0.4  # P-only loop: the rigid-body pole at kp/J = 9 rad/s decays within the
 # rules, so with ``-r torque_offset:=excitation/signal`` at the controller it would not wait.
 SIGNAL = "/torque_offset"
 TO_SIGNAL = ("-r", f"excitation/signal:={SIGNAL[1:]}")
+# The end-to-end test asserts every sample of joint_states, accel and the excitation: a keep-last
+# writer drops the oldest samples its readers have not acknowledged (a stalled reader loses
+# them), so the writers get a history that holds the whole run.
+HISTORY = 100_000
+
+
+def _history(*topics: str) -> list[str]:
+    return [a for t in topics for a in ("-p", f"qos_overrides.{t}.publisher.depth:={HISTORY}")]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -165,7 +173,7 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
         "excitation",
         *params(period_samples=N, transient_periods=TRANSIENT, periods=PERIODS,
                 band_hz="[5.0,500.0]", rms=0.5, reliable_sensors=True),
-        *TO_SIGNAL, params_file=CONFIG / "excitation.yaml"), "excitation")
+        *TO_SIGNAL, *_history(SIGNAL), params_file=CONFIG / "excitation.yaml"), "excitation")
     procs.start(node_command(
         "velocity_controller",
         *params(gains__p=KP, gains__i=0.0, additive_input__synchronous=True, reliable_sensors=True,
@@ -175,13 +183,14 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     # busy machine (a plant timeout would apply the held command: a wrong sample).
     procs.start(node_command(
         "plant_sim", *params(timing_mode="lock_step", realism__encoder_bits=0,
-                             lock_step__timeout=5.0),
+                             lock_step__timeout=5.0), *_history("/joint_states", "/accel"),
         params_file=CONFIG / "plant_sim.yaml"), "plant_sim")
     probe.wait_for_endpoints(
         subscribers={SIGNAL: 3, "/excitation/design": 2, "/joint_states": 4, "/accel": 2},
         publishers={SIGNAL: 1, "/torque_cmd": 1, "/joint_states": 1},
         timeout=40.0,
     )
+    probe.wait_subscriptions_matched({SIGNAL: 1, "/joint_states": 1, "/accel": 1})
     # The loop runs idle (zero excitation, plant at rest) until the experiment starts; start
     # once the estimator receives every input (matched endpoints may not deliver yet).
     probe.spin_until(lambda: len(signal) > 20 and min(last(est_status).get(
@@ -225,6 +234,8 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     end = k0 + total + 10
     probe.spin_until(lambda: _k(signal[-1][1]) >= end and _k(joints[-1][1]) >= end
                      and _k(accel[-1][1]) >= end, 10.0, "samples after the experiment")
+    # (every sample reaches the probe as long as the writers' histories hold the run)
+    assert max(_k(signal[-1][1]), _k(joints[-1][1]), _k(accel[-1][1])) < HISTORY
     late = probe.record("/excitation/design", String, _qos(10, latched=True))
     probe.spin_until(lambda: len(late) == 1, 10.0, "the latched design")
     assert late[0][1].data == design_msgs[0][1].data
@@ -450,14 +461,17 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
     signal = probe.record("/excitation/signal", JointState, _qos())
     designs = probe.record("/excitation/design", String, _qos(10, latched=True))
     status = probe.record("/excitation/status", String, _qos(1000))
-    joint = probe.publisher("/joint_states", JointState, _qos(1000))
+    # Every fed stamp must reach the node and every value the probe: reliable both ways, the
+    # writers' histories hold what is unacknowledged (the probe's holds all 1000 it sends; the
+    # node's 1000 values, as the probe waits for each batch), all matched before the first.
+    joint = probe.publisher("/joint_states", JointState, _qos(10_000))
     procs.start(node_command(
         "excitation", *params(period_samples=100, phases="schroeder", band_hz="[50.0,1000.0]",
-                              rms=0.0, peak=1.5, lead_samples=3, periods=2, transient_periods=1),
+                              rms=0.0, peak=1.5, lead_samples=3, periods=2, transient_periods=1,
+                              reliable_sensors=True),
         params_file=CONFIG / "excitation.yaml"), "excitation")
-    probe.wait_for_endpoints(subscribers={"/joint_states": 1},
-                             publishers={"/excitation/signal": 1})
-    probe.spin_for(0.5)
+    probe.wait_matched(joint)
+    probe.wait_subscriptions_matched({"/excitation/signal": 1, "/excitation/status": 1})
     k = 40
 
     def feed(count: int) -> None:
@@ -470,6 +484,10 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
             joint.publish(msg)  # a repeated stamp: its values once more, nothing new
             k += 1
             probe.spin_for(0.002)
+        # the node has handled the batch: its value lead_samples ahead of the last stamp is here
+        # (one reliable writer delivers in order: so is everything it sent before)
+        probe.spin_until(lambda: bool(signal) and _k(signal[-1][1]) == k - 1 + 3, 20.0,
+                         f"the value of sample {k + 2}")
 
     feed(10)
     started = _trigger(probe, "/excitation/start")
@@ -495,9 +513,7 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
         got = (m.effort[0], list(m.position))
         assert values.setdefault(_k(m), got) == got, (_k(m), values[_k(m)], got)
     ks = sorted(values)
-    # Every sample once, up to 3 ahead of the last fed (lead_samples). The subscription is best
-    # effort, so a fed stamp may be lost: the value of sample j then goes out on receipt of the
-    # next stamp; none is skipped as long as fewer than 3 consecutive stamps are lost.
+    # Every sample once, up to 3 ahead of the last fed (lead_samples).
     assert ks == list(range(40, k + 3))
     # Each run starts at the first sample not yet published when ~/start is handled (49 + 3 + 1
     # after samples 40..49) and ~/stop ends it after the values already published (199 + 3).
@@ -505,7 +521,7 @@ def test_excitation_start_stop_and_restart_driven_by_the_encoder_stamps(
     stop1 = int(stopped.message.split("before sample ")[1].rstrip("."))
     start2 = int(restarted.message.split("at sample ")[1].rstrip("."))
     assert (e1["start_index"], e2["start_index"]) == (start1, start2)
-    assert 50 < start1 <= 53 and 200 < stop1 <= 203 and 220 < start2 <= 223
+    assert (start1, stop1, start2) == (53, 203, 223)  # (each batch was handled: feed())
     for j in ks:
         v, pos = values[j]
         if start1 <= j < stop1:

@@ -43,6 +43,11 @@ FIELDS = ("reference", "feedback", "error", "output", "unsaturated_output", "add
 LOCK_STEP_PLANT = params(timing_mode="lock_step", realism__encoder_bits=0,
                          realism__torque_limit=math.inf)
 GAINS = ["gains.p", "gains.i"]
+# The closed-loop test asserts every ~/state record of its run: the controller's keep-last writer
+# (depth 1000 by default) drops the oldest records that the test's reader has not acknowledged
+# (a stalled reader loses them), so the test gives it a history that holds the whole run.
+STATE_DEPTH = 20_000
+STATE_HISTORY = ("-p", f"qos_overrides.{STATE_TOPIC}.publisher.depth:={STATE_DEPTH}")
 
 
 # ------------------------------------------------------------------ independent references
@@ -104,9 +109,9 @@ def _qos(*, latched: bool = False, depth: int = 10_000) -> Any:
 
 
 def _start(procs: Processes, *, controller: dict[str, object] | None = None,
-           tuner: dict[str, object] | None = None) -> None:
+           tuner: dict[str, object] | None = None, extra: tuple[str, ...] = ()) -> None:
     procs.start(node_command("velocity_controller",
-                             *params(reliable_sensors=True, **(controller or {})),
+                             *params(reliable_sensors=True, **(controller or {})), *extra,
                              params_file=CONTROLLER_CONFIG), "velocity_controller")
     procs.start(node_command("tuner", *params(**(tuner or {})), params_file=TUNER_CONFIG),
                 "tuner")
@@ -145,9 +150,9 @@ def test_tune_sets_the_verified_gains_and_the_loop_then_matches_the_offline_simu
 ) -> None:
     steps, step_time, amplitude = 2500, 0.01, 10.0
     results = probe.record("/tuner/result", String, _qos(latched=True))
-    state = probe.record(STATE_TOPIC, JointState, _qos())
+    state = probe.record(STATE_TOPIC, JointState, _qos(depth=STATE_DEPTH))
     _start(procs, controller={"reference__profile": "step", "reference__step_time": step_time,
-                              "reference__amplitude": amplitude})
+                              "reference__amplitude": amplitude}, extra=STATE_HISTORY)
     expected = tune(_members(), ["S:1.4"], design=_design(), region=False)  # while they start
     assert expected.applicable
 
@@ -181,13 +186,19 @@ def test_tune_sets_the_verified_gains_and_the_loop_then_matches_the_offline_simu
     # The loop with the new gains: the step response equals the offline closed loop.
     probe.wait_for_endpoints(subscribers={"/joint_states": 1},
                              publishers={"/torque_cmd": 1, STATE_TOPIC: 1})
+    probe.wait_subscriptions_matched({STATE_TOPIC: 1})  # before the first sample
     procs.start(node_command("plant_sim", *LOCK_STEP_PLANT, params_file=PLANT_CONFIG),
                 "plant_sim")
     last_ns = steps * PERIOD_NS
     probe.spin_until(
         lambda: any(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= last_ns
                     for _, m in state[-50:]), 45.0, f"the state of sample {steps}")
+    procs.stop("plant_sim")
+    probe.spin_for(1.0)
     rows = _rows(state)
+    # Reliable delivery of every record: matched before the first, and the writer's history
+    # held every record written (its last one is received once the loop has stopped).
+    assert max(rows) < STATE_DEPTH, f"the run outgrew the ~/state history: {max(rows)} samples"
     first = min(rows)
     assert first < round(step_time / DT)
     missing = [k for k in range(first, steps + 1) if k not in rows]
