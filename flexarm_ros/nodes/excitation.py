@@ -19,7 +19,8 @@ Topics (all relative, SI units)
     sample arrives after the values up to it were due (the encoder ran ahead by more than
     ``lead_samples``), the values of the samples skipped are not published at all (counted as
     ``late_samples``): they were not applied in time, and a gap tells the estimator so.
-``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000)
+``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000; start-up
+    parameters ``qos_overrides./excitation/signal.publisher.depth`` etc. override it)
     One message per encoder sample, stamped with that sample's stamp ``k T``: ``name =
     ['excitation']``, ``effort[0]`` = the excitation value [N m for ``torque``, rad/s for
     ``velocity_setpoint``], ``position[0]`` = the experiment's sample index ``n = k - k0`` (so
@@ -78,6 +79,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
@@ -272,7 +274,9 @@ class ExcitationNode(Node):
 
         self._msg = JointState()
         self._msg.name = [EXCITATION_NAME]
-        self._pub_signal = self.create_publisher(JointState, "excitation/signal", signal_qos())
+        self._pub_signal = self.create_publisher(  # qos_overrides./excitation/signal.publisher.*
+            JointState, "excitation/signal", signal_qos(),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self._pub_design = self.create_publisher(String, "excitation/design", design_qos())
         self._pub_setpoint = (
             self.create_publisher(Float64, "velocity_setpoint", command_qos())

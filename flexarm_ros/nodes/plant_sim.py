@@ -5,7 +5,9 @@ Topics (all relative, SI units)
 ``joint_states`` (sensor_msgs/JointState, published)
     ``motor_joint``: position [rad], velocity [rad/s], effort = torque applied over the previous
     sample [N m]; ``header.stamp`` = simulated time of the sample. QoS: sensor data (best effort,
-    keep last 5) in real time, reliable keep-last 1000 in lock-step or with ``reliable_sensors``.
+    keep last 5) in real time, reliable keep-last 1000 in lock-step or with ``reliable_sensors``;
+    start-up parameters ``qos_overrides./joint_states.publisher.depth`` (also ``.history``,
+    ``.reliability``; the same for ``/accel``) override it.
 ``accel`` (sensor_msgs/Imu, published)
     ``linear_acceleration.y`` = tangential acceleration at the accelerometer [m/s^2] (frame
     ``arm_accelerometer``: x radial, y tangential, z along the axis); orientation and angular
@@ -47,6 +49,7 @@ from typing import Any
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -80,8 +83,13 @@ class PlantSimNode(Node):
         self.sim = self._build_simulator()
         self.lock_step = self.timing_mode == "lock_step"
         qos = sensor_qos(self.get_parameter("reliable_sensors").value or self.lock_step)
-        self._pub_joint = self.create_publisher(JointState, "joint_states", qos)
-        self._pub_accel = self.create_publisher(Imu, "accel", qos)
+        # qos_overrides./joint_states.publisher.depth etc. (start-up): e.g. a history that holds
+        # a whole run for a reader that must get every sample
+        overridable = QoSOverridingOptions.with_default_policies()
+        self._pub_joint = self.create_publisher(JointState, "joint_states", qos,
+                                                qos_overriding_options=overridable)
+        self._pub_accel = self.create_publisher(Imu, "accel", qos,
+                                                qos_overriding_options=overridable)
         self._pub_status = self.create_publisher(String, "~/status", 10)
         self._pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lock_step else None
         self.create_subscription(JointState, "torque_cmd", self._on_command,
