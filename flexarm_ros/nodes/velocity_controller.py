@@ -44,7 +44,8 @@ Topics (all relative, SI units)
       timeout. ``additive_applied`` counts the samples that got their own value; ``flexarm
       demo`` and the tests start an experiment once it counts.
 
-``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``)
+``torque_cmd`` (sensor_msgs/JointState, published; reliable ``command_qos()``; overridable at
+    start-up like ``~/state``: ``qos_overrides./torque_cmd.publisher.depth``)
     name ``[motor_joint]``, effort[0] = ``u[k] + d[k]`` [N m] (controller output after its
     clamp plus the additive torque, which bypasses the clamp and the anti-windup, as in
     :func:`~flexarm_ros.control.simulate_closed_loop`); ``header.stamp`` = the stamp of the
@@ -302,13 +303,15 @@ class VelocityControllerNode(Node):
         self._cmd.name = [MOTOR_JOINT]
         self._state = JointState()
         self._state.name = list(STATE_FIELDS)
-        self._pub_cmd = self.create_publisher(JointState, "torque_cmd", command_qos())
+        self._pub_cmd = self.create_publisher(
+            JointState, "torque_cmd", command_qos(),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
         state_qos = QoSProfile(  # deep: a recorder may lag a few 100 ms behind a 5 kHz loop
             history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE
         )
-        # qos_overrides./<node>/state.publisher.depth (start-up parameter): a history that holds
-        # a whole run, for a reader that must get every record (a keep-last writer drops the
-        # oldest unacknowledged samples).
+        # qos_overrides./<node>/state.publisher.depth (start-up parameter; also torque_cmd's): a
+        # history that holds a whole run, for a reader that must get every record (a keep-last
+        # writer drops the oldest unacknowledged samples).
         self._pub_state = self.create_publisher(
             JointState, "~/state", state_qos,
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),

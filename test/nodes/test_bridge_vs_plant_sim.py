@@ -335,6 +335,9 @@ def _offline_loop(plant_file: Path, *, delay: bool, meas: np.ndarray | None = No
     return out
 
 
+STATE_DEPTH = 100_000
+
+
 def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
     """Start the controller, arm its built-in step a little after the current sample, return
     the feedback of the STEP_SAMPLES samples from STEP_LEAD before the step."""
@@ -344,6 +347,9 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
                 lowpass__frequency=0.0, reliable_sensors=True, watchdog__timeout=0.0,
                 reference__profile="step", reference__step_time=1e6,
                 reference__amplitude=STEP_AMPLITUDE),
+        # every record of the window is asserted: a ~/state history that holds the whole run
+        # (a keep-last writer drops the oldest records its readers have not acknowledged)
+        "-p", f"qos_overrides./velocity_controller/state.publisher.depth:={STATE_DEPTH}",
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
     probe = Probe(f"bridge_step_probe_{plant}")
     try:
@@ -364,6 +370,7 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
                          f"the step response ({plant})")
         rows = {round(_ns(m) * FS * 1e-9): m for _, m in state}
         ks = range(k_step - STEP_LEAD, k_end)
+        assert max(rows) < ks[0] + STATE_DEPTH, "the run outgrew the ~/state history"
         missing = [k for k in ks if k not in rows]
         assert not missing, f"{plant}: samples missing in ~/state: {missing[:10]}"
         fb = STATE_FIELDS.index("feedback")

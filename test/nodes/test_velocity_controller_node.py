@@ -43,6 +43,12 @@ DT = 2e-4
 PERIOD_NS = 200_000
 NODE = "velocity_controller"
 STATE_TOPIC = f"/{NODE}/state"
+# The tests assert every ~/state record and torque_cmd answer of a run: the controller's keep-last
+# writers (depth 1000 and 10 by default) drop the oldest samples the probe has not acknowledged (a
+# stalled reader loses them), so they get a history that holds a whole run.
+STATE_DEPTH = 20_000
+HISTORY = tuple(a for topic in (STATE_TOPIC, "/torque_cmd")
+                for a in ("-p", f"qos_overrides.{topic}.publisher.depth:={STATE_DEPTH}"))
 FIELDS = ("reference", "feedback", "error", "output", "unsaturated_output", "additive_torque",
           "command", "integral_term", "saturated", "held", "kp", "ki")
 LOCK_STEP_PLANT = params(timing_mode="lock_step", realism__encoder_bits=0,
@@ -127,15 +133,17 @@ def _reliable(depth: int = 10_000) -> Any:
 
 
 def _start_controller(procs: Processes, **values: object) -> None:
-    """Start the node with the YAML, ``joint_states`` reliable (lock-step) and ``values``."""
+    """Start the node with the YAML, ``joint_states`` reliable (lock-step) and ``values``, and
+    ``~/state`` and ``torque_cmd`` histories of STATE_DEPTH samples."""
     values = {"reliable_sensors": True, **values}
-    procs.start(node_command(NODE, *params(**values), params_file=CONFIG), NODE)
+    procs.start(node_command(NODE, *params(**values), *HISTORY, params_file=CONFIG), NODE)
 
 
 def _start_plant(procs: Processes, probe: Probe) -> None:
     """Start plant_sim in lock-step once the controller (and probe) are connected."""
     probe.wait_for_endpoints(subscribers={"/joint_states": 1},
                              publishers={"/torque_cmd": 1, STATE_TOPIC: 1})
+    probe.wait_subscriptions_matched({STATE_TOPIC: 1})  # the probe gets the first sample's
     procs.start(node_command("plant_sim", *LOCK_STEP_PLANT, params_file=PLANT_CONFIG),
                 "plant_sim")
 
@@ -167,6 +175,9 @@ def _wait_samples(probe: Probe, state: list[tuple[float, Any]], last: int, timeo
 
 
 def _columns(rows: dict[int, dict[str, float]], first: int, last: int) -> dict[str, np.ndarray]:
+    # Reliable delivery of every record needs a writer history that holds all unacknowledged
+    # ones: STATE_DEPTH, far more than the runs here.
+    assert max(rows) < STATE_DEPTH, f"the run outgrew the ~/state history: {max(rows)} samples"
     missing = [k for k in range(first, last + 1) if k not in rows]
     assert not missing, f"samples missing in ~/state: {missing[:10]} ..."
     return {f: np.array([rows[k][f] for k in range(first, last + 1)]) for f in FIELDS}
@@ -241,7 +252,7 @@ def test_lock_step_step_response_equals_the_offline_closed_loop(
     procs: Processes, probe: Probe
 ) -> None:
     steps, step_time, amplitude = 2500, 0.01, 10.0
-    state = probe.record(STATE_TOPIC, JointState, _reliable())
+    state = probe.record(STATE_TOPIC, JointState, _reliable(STATE_DEPTH))
     _start_controller(procs, reference__profile="step", reference__step_time=step_time,
                       reference__amplitude=amplitude)
     _start_plant(procs, probe)
@@ -286,7 +297,7 @@ def test_synchronous_additive_input_is_applied_at_its_own_sample(
             pub.publish(excitation)
 
     probe.subscribe("/joint_states", JointState, _reliable(100), on_sample)
-    state = probe.record(STATE_TOPIC, JointState, _reliable())
+    state = probe.record(STATE_TOPIC, JointState, _reliable(STATE_DEPTH))
     _start_controller(procs, reference__profile="step", reference__step_time=0.02,
                       reference__amplitude=5.0, additive_input__synchronous=True,
                       additive_input__timeout=5.0)
@@ -396,7 +407,7 @@ def test_live_atomic_gain_change_is_bumpless_and_takes_effect_on_one_sample(
 ) -> None:
     steps, change_after = 2000, 700
     new = {"gains.p": 0.3, "gains.i": 2.0}
-    state = probe.record(STATE_TOPIC, JointState, _reliable())
+    state = probe.record(STATE_TOPIC, JointState, _reliable(STATE_DEPTH))
     _start_controller(procs, reference__profile="step", reference__step_time=0.01,
                       reference__amplitude=10.0)
     _start_plant(procs, probe)
@@ -449,7 +460,7 @@ def test_watchdog_commands_zero_within_its_timeout_and_resumes_from_the_held_sta
 ) -> None:
     timeout = 0.5  # (a loaded 2-core machine stalls processes for a few 100 ms)
     commands = probe.record("/torque_cmd", JointState, _reliable())
-    state = probe.record(STATE_TOPIC, JointState, _reliable())
+    state = probe.record(STATE_TOPIC, JointState, _reliable(STATE_DEPTH))
     y = 0.2 * np.sin(0.05 * np.arange(250))
     encoder = _FakeEncoder(probe, y)
     _start_controller(procs, reference__profile="step", reference__amplitude=1.0,
@@ -509,7 +520,7 @@ def test_timer_mode_updates_at_its_own_rate_with_the_latest_sample(
 
     rate, timeout = 200.0, 0.3
     commands = probe.record("/torque_cmd", JointState, _reliable())
-    state = probe.record(STATE_TOPIC, JointState, _reliable())
+    state = probe.record(STATE_TOPIC, JointState, _reliable(STATE_DEPTH))
     y = 0.1 * np.arange(40)
     encoder = _FakeEncoder(probe, y)
     _start_controller(procs, timer_rate=rate, reference__profile="step",
