@@ -4,9 +4,10 @@ Run as a separate process::
 
     python test/nodes/echo_controller.py --steps 2000 --out /tmp/run.npz [--executor events]
 
-It subscribes ``joint_states`` (sensor_msgs/JointState, ``qos_profile_sensor_data``), ``accel``
-(sensor_msgs/Imu, sensor data) and ``/clock``, and answers every sample k < N on ``torque_cmd``
-(sensor_msgs/JointState, reliable keep-last 10 = ``command_qos()``) with the sample's stamp and
+It subscribes ``joint_states`` (sensor_msgs/JointState, ``qos_profile_sensor_data``; reliable
+keep-last 10000 with ``--reliable``), ``accel`` (sensor_msgs/Imu, the same) and ``/clock``, and
+answers every sample k < N on ``torque_cmd`` (sensor_msgs/JointState, reliable keep-last 10 =
+``command_qos()``) with the sample's stamp and
 
     effort[k] = amplitude * prbs[k] - kp * velocity[k]        [N m]
 
@@ -30,12 +31,13 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
@@ -75,14 +77,30 @@ class EchoController(Node):
         self._grace: object | None = None
         self._cmd = JointState()
         self._cmd.name = [MOTOR_JOINT]
-        self.pub = self.create_publisher(JointState, "torque_cmd", command_qos())
-        self.create_subscription(
-            JointState, "joint_states", self._on_joint, qos_profile_sensor_data
-        )
+        self.pub: Any = None  # start_answering(), once the subscriptions are matched
+        # --reliable: a test that needs every sample (best effort may lose any of them)
+        sensors = (QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE)
+                   if args.reliable else qos_profile_sensor_data)
+        self.create_subscription(JointState, "joint_states", self._on_joint, sensors)
         if not args.no_accel:
-            self.create_subscription(Imu, "accel", self._on_accel, qos_profile_sensor_data)
+            self.create_subscription(Imu, "accel", self._on_accel, sensors)
         if not args.no_clock:
             self.create_subscription(Clock, "/clock", self._on_clock, QoSProfile(depth=100))
+
+    def start_answering(self, executor: Any, timeout: float) -> None:
+        """Create the ``torque_cmd`` publisher once every subscription has a matched publisher.
+
+        plant_sim (lock-step) sends sample 0 when it sees a ``torque_cmd`` publisher and re-sends
+        it only until the first answer: a reader that matches later never gets it.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not all(
+                sub.get_publisher_count() > 0 for sub in self.subscriptions):
+            executor.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + 0.3  # (the writers' side of the match)
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        self.pub = self.create_publisher(JointState, "torque_cmd", command_qos())
 
     def _index(self, stamp: object) -> int | None:
         ns = stamp_to_ns(stamp)
@@ -108,6 +126,8 @@ class EchoController(Node):
             self._maybe_done()
             if self._grace is None:  # accel N may be lost (best effort): do not wait forever
                 self._grace = self.create_timer(0.5, self._finish)
+            return
+        if self.pub is None:
             return
         u = math.nan if k in self.nan_steps else self.excitation[k] - self.args.kp * velocity
         self.command[k] = u
@@ -189,6 +209,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--executor", choices=("single", "events"), default="single")
     parser.add_argument("--no-accel", action="store_true", help="do not subscribe accel")
     parser.add_argument("--no-clock", action="store_true", help="do not subscribe /clock")
+    parser.add_argument("--reliable", action="store_true",
+                        help="subscribe joint_states and accel reliable (keep last 10000)")
     return parser.parse_args(argv)
 
 
@@ -205,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
+        node.start_answering(executor, args.timeout)
         executor.spin_until_future_complete(done, timeout_sec=args.timeout)
     finally:
         summary = node.save(args.out)

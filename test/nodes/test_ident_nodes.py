@@ -394,9 +394,8 @@ def test_nan_and_dropped_samples_fail_the_measurement_instead_of_a_wrong_frf(
     procs.start(node_command(
         "frf_estimator", *params(output_file=str(out_file), load_position=0.2, max_reorder=20),
         params_file=CONFIG / "frf_estimator.yaml"), "frf_estimator")
-    probe.wait_for_endpoints(subscribers={"/joint_states": 1, "/accel": 1,
-                                          "/excitation/signal": 1, "/excitation/design": 1})
-    probe.spin_for(0.5)
+    for pub in (fake.joint, fake.accel, fake.signal, fake.design):  # DDS matched, not the graph
+        probe.wait_matched(pub)
 
     def last() -> dict[str, Any]:
         return _json_records(status)[-1] if status else {}
@@ -546,14 +545,14 @@ def test_velocity_setpoint_injection_publishes_the_next_samples_value(
     setpoints = probe.record("/velocity_setpoint", Float64, _qos())
     designs = probe.record("/excitation/design", String, _qos(10, latched=True))
     joint = probe.publisher("/joint_states", JointState, _qos(1000))
+    # every fed stamp reaches the node (reliable; best effort may lose any), all matched first
     procs.start(node_command(
         "excitation", *params(injection="velocity_setpoint", autostart=True, period_samples=64,
                               phases="random", band_hz="[100.0,2000.0]", rms=2.0, periods=1,
-                              transient_periods=1, lead_samples=0),
+                              transient_periods=1, lead_samples=0, reliable_sensors=True),
         params_file=CONFIG / "excitation.yaml"), "excitation")
-    probe.wait_for_endpoints(subscribers={"/joint_states": 1},
-                             publishers={"/velocity_setpoint": 1, "/excitation/signal": 1})
-    probe.spin_for(0.5)
+    probe.wait_matched(joint)
+    probe.wait_subscriptions_matched({"/velocity_setpoint": 1, "/excitation/signal": 1})
     fed = list(range(7, 7 + 160))
     for k in fed:
         msg = JointState()
@@ -561,6 +560,8 @@ def test_velocity_setpoint_injection_publishes_the_next_samples_value(
                                                                 1_000_000_000)
         joint.publish(msg)
         probe.spin_for(0.003)
+    probe.spin_until(lambda: bool(signal) and _k(signal[-1][1]) == fed[-1] + 1, 20.0,
+                     "the value after the last fed sample")  # (the node handled every one)
     probe.spin_for(0.5)
 
     data = json.loads(designs[-1][1].data)

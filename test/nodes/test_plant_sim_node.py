@@ -34,7 +34,11 @@ PARAMS_FILE = ROOT / "config" / "plant_sim.yaml"
 ECHO = Path(__file__).resolve().parent / "echo_controller.py"
 NODE_CMD = [sys.executable, "-m", "flexarm_ros.nodes.plant_sim", "--ros-args",
             "--params-file", str(PARAMS_FILE)]
-LOCK_STEP = ["-p", "timing_mode:=lock_step", "-p", "realism.encoder_bits:=0"]
+# The echo controller must get every sample (reliable, --reliable): histories that hold a whole
+# run (a keep-last writer drops the oldest samples its readers have not acknowledged).
+LOCK_STEP = ["-p", "timing_mode:=lock_step", "-p", "realism.encoder_bits:=0",
+             "-p", "qos_overrides./joint_states.publisher.depth:=10000",
+             "-p", "qos_overrides./accel.publisher.depth:=10000"]
 
 
 def _env() -> dict[str, str]:
@@ -95,7 +99,7 @@ def _run_echo(
     tmp_path: Path, steps: int, *extra: str, name: str = "echo", timeout: float = 25.0
 ) -> dict[str, np.ndarray]:
     out = tmp_path / f"{name}.npz"
-    cmd = [sys.executable, str(ECHO), "--steps", str(steps), "--out", str(out),
+    cmd = [sys.executable, str(ECHO), "--steps", str(steps), "--out", str(out), "--reliable",
            "--timeout", str(timeout), *extra]
     proc = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, timeout=timeout + 15)
     assert proc.returncode == 0, proc.stderr.decode()[-2000:] + proc.stdout.decode()[-500:]

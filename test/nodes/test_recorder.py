@@ -35,7 +35,6 @@ from flexarm_ros.nodes.recorder import RecorderNode, offered_qos  # noqa: E402
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[2]
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def test_offered_qos_conversion_keeps_policies_and_infinite_durations():
@@ -82,7 +81,8 @@ def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_pa
     try:
         pub = rclpy.create_node("test_recorder_publisher", context=context)
         p_joint = pub.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-        p_cmd = pub.create_publisher(JointState, "torque_cmd", RELIABLE)
+        p_cmd = pub.create_publisher(JointState, "torque_cmd",  # holds all 300: none dropped
+                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         p_design = pub.create_publisher(
             String, "excitation/design",
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -103,6 +103,7 @@ def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_pa
         assert subscribed["/torque_cmd"]["reliability"] == "reliable"
         assert subscribed["/excitation/design"]["type"] == "std_msgs/msg/String"
         assert "/accel" in rec.status()["waiting"]
+        assert _spin_until(executor, lambda: p_cmd.get_subscription_count() >= 1, 10.0)
 
         assert _call(executor, pub, "/recorder/stop").success is False  # not recording yet
         res = _call(executor, pub, "/recorder/start")
@@ -146,7 +147,8 @@ def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_pa
     cmd = bag["torque_cmd"]
     np.testing.assert_array_equal(cmd["position"][:, 0], np.arange(300.0))  # reliable: all
     js = bag["joint_states"]["position"][:, 0]
-    assert js.size >= 285 and np.all(np.diff(js) > 0)  # best effort: in order, few if any lost
+    # best effort guarantees no count: recorded, in order, each at most once, only what was sent
+    assert js.size > 0 and np.all(np.diff(js) > 0) and set(js) <= set(np.arange(300.0))
     assert bag["excitation/design"].json() == [{"kind": "multisine", "lines": 3}]
     np.testing.assert_array_equal(bag["torque_cmd"].stamp,
                                   1_000_000_000 + 1_000_000 * np.arange(300))
@@ -172,11 +174,16 @@ def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
     try:
         node = rclpy.create_node("test_recorder_crash", context=context)
         executor.add_node(node)
-        pub = node.create_publisher(JointState, "joint_states", RELIABLE)
+        # every message must reach the recorder: reliable, a history that holds all the ~3000
+        # published (keep-last drops the oldest unacknowledged), matched before the first
+        pub = node.create_publisher(JointState, "joint_states",
+                                    QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(String, "/recorder/status",
                                  lambda m: statuses.append(json.loads(m.data)), 100)
         assert _spin_until(executor, lambda: bool(statuses) and "/joint_states" in statuses[-1][
             "subscribed"], 30.0), "the recorder did not subscribe"
+        assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1, 10.0)
+        _spin_until(executor, lambda: False, 0.3)  # (the reader's side of the match)
         start = time.monotonic()
         while time.monotonic() - start < 3.0:
             due = int((time.monotonic() - start) * rate)
