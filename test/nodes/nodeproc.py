@@ -154,9 +154,13 @@ class Probe:
 
     def wait_for_endpoints(
         self, *, subscribers: dict[str, int] | None = None,
-        publishers: dict[str, int] | None = None, timeout: float = 40.0,
+        publishers: dict[str, int] | None = None, timeout: float = 90.0,
     ) -> None:
-        """Wait until each topic has at least the given numbers of subscribers/publishers."""
+        """Wait until each topic has at least the given numbers of subscribers/publishers.
+
+        (The waits on endpoints allow 90 s: a node's start-up, mostly imports, took 30-60 s on
+        this 2-core machine under the load of parallel test runs.)
+        """
         subs = subscribers or {}
         pubs = publishers or {}
 
@@ -167,7 +171,7 @@ class Probe:
 
         self.spin_until(ready, timeout, f"endpoints subscribers={subs} publishers={pubs}")
 
-    def wait_matched(self, publisher: Any, count: int = 1, timeout: float = 20.0) -> None:
+    def wait_matched(self, publisher: Any, count: int = 1, timeout: float = 90.0) -> None:
         """Wait until ``publisher`` is matched with ``count`` subscriptions, then 0.3 s more.
 
         The graph (:meth:`wait_for_endpoints`) shows a subscription before the DDS endpoints
@@ -177,7 +181,7 @@ class Probe:
                         f"{count} matched subscription(s) of {publisher.topic_name}")
         self.spin_for(0.3)
 
-    def wait_subscriptions_matched(self, topics: dict[str, int], timeout: float = 30.0) -> None:
+    def wait_subscriptions_matched(self, topics: dict[str, int], timeout: float = 90.0) -> None:
         """Wait until each of the probe's subscriptions on ``topics`` is matched with at least
         the given number of publishers (DDS matching, not the graph), then 0.3 s more.
 

@@ -188,7 +188,7 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
     probe.wait_for_endpoints(
         subscribers={SIGNAL: 3, "/excitation/design": 2, "/joint_states": 4, "/accel": 2},
         publishers={SIGNAL: 1, "/torque_cmd": 1, "/joint_states": 1},
-        timeout=40.0,
+        timeout=90.0,
     )
     probe.wait_subscriptions_matched({SIGNAL: 1, "/joint_states": 1, "/accel": 1})
     # The loop runs idle (zero excitation, plant at rest) until the experiment starts; start

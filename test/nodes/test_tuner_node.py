@@ -190,6 +190,7 @@ def test_tune_sets_the_verified_gains_and_the_loop_then_matches_the_offline_simu
     procs.start(node_command("plant_sim", *LOCK_STEP_PLANT, params_file=PLANT_CONFIG),
                 "plant_sim")
     last_ns = steps * PERIOD_NS
+    probe.spin_until(lambda: bool(state), 90.0, "the first sample")  # (plant_sim's start-up)
     probe.spin_until(
         lambda: any(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= last_ns
                     for _, m in state[-50:]), 45.0, f"the state of sample {steps}")

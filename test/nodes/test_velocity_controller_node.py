@@ -171,6 +171,7 @@ def _wait_samples(probe: Probe, state: list[tuple[float, Any]], last: int, timeo
             for _, m in state[-50:]
         )
 
+    probe.spin_until(lambda: bool(state), 90.0, "the first sample")  # (plant_sim's start-up)
     probe.spin_until(done, timeout, f"the state of sample {last}")
 
 
@@ -618,7 +619,7 @@ def test_invalid_start_up_parameters_stop_the_node(
     procs: Processes, values: dict[str, object], words: tuple[str, ...]
 ) -> None:
     proc = procs.start(node_command(NODE, *params(**values), params_file=CONFIG), NODE)
-    assert proc.wait(timeout=30.0) == 2
+    assert proc.wait(timeout=90.0) == 2  # (start-up takes long on a loaded machine)
     log = procs.log(NODE)
     assert "ERROR: velocity_controller cannot start" in log
     for word in words:
