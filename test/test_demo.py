@@ -51,6 +51,35 @@ def _demo(out: Path, *args: str, timeout: float = 900.0) -> subprocess.Completed
     )
 
 
+def _node_children(parent: int, node: str) -> list[int]:
+    """PIDs (oldest first) of the processes ``python -m flexarm_ros.nodes.<node>`` whose parent is
+    ``parent`` (the demo started by the test): from /proc, not by name across the machine,
+    where another run's nodes may be."""
+    module = f"flexarm_ros.nodes.{node}"
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            argv = (stat.parent / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue  # it has exited meanwhile
+        if ppid == parent and module.encode() in argv:
+            found.append(int(stat.parent.name))
+    return sorted(found)
+
+
+def _decoy(node: str) -> subprocess.Popen[bytes]:
+    """A harmless process whose command line names ``node`` like a node of another run."""
+    return subprocess.Popen([sys.executable, "-c", "import time; time.sleep(900)", "-m",
+                             f"flexarm_ros.nodes.{node}", "--ros-args"])
+
+
+def _end(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(timeout=10.0)
+
+
 def _family() -> tuple[list, ControllerDesign]:
     cfg = read_ros_parameters(default_config_path("plant_sim.yaml"), "plant_sim")["model"]
     family = build_family(
@@ -160,24 +189,37 @@ def test_killing_plant_sim_ends_demo_cleanly(tmp_path: Path) -> None:
          "--positions", "0.19"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    # plant_sim look-alikes of "another run", started before and after the demo's own: the test
+    # must kill the demo's plant_sim (found by parent PID), never one of these.
+    decoys = [_decoy("plant_sim")]
     try:
         deadline = time.monotonic() + 120.0
         pid = None
-        while time.monotonic() < deadline and pid is None:
+        while time.monotonic() < deadline and pid is None and proc.poll() is None:
             time.sleep(0.5)
-            listing = subprocess.run(["pgrep", "-f", f"flexarm_ros.nodes.plant_sim.*"],
-                                     capture_output=True, text=True, check=False).stdout.split()
+            mine = _node_children(proc.pid, "plant_sim")
+            if mine and len(decoys) == 1:
+                decoys.append(_decoy("plant_sim"))  # from now on the newest 'plant_sim'
             log = tmp_path / "logs" / "frf_estimator.log"
-            if listing and log.exists() and (tmp_path / "bag").exists():
-                # plant_sim of this demo: the one started after our Popen (newest)
-                pid = int(sorted(listing, key=int)[-1])
-        assert pid is not None, "plant_sim never started"
-        time.sleep(8.0)  # mid-identification
+            if mine and log.exists() and (tmp_path / "bag").exists():
+                pid = mine[-1]
+        ended = proc.communicate()[1][-2000:] if proc.poll() is not None else "still running"
+        assert pid is not None, f"plant_sim never started; the demo: {ended}"
+        # mid-identification: the estimator measures (a fixed wait after the start of the
+        # processes can end before a loaded machine has started the loop)
+        while (time.monotonic() < deadline + 180.0 and proc.poll() is None
+               and "measurement of run" not in log.read_text(errors="replace")):
+            time.sleep(0.5)
+        time.sleep(3.0)
+        assert proc.poll() is None, f"the demo ended by itself: {proc.communicate()[1][-2000:]}"
         os.kill(pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=120.0)
+        assert all(d.poll() is None for d in decoys), "a process the demo did not start was hit"
     finally:
         if proc.poll() is None:
             proc.kill()
+        for decoy in decoys:
+            _end(decoy)
     assert proc.returncode == 1, stdout[-2000:] + stderr[-2000:]
     assert "plant_sim" in stderr and "exited unexpectedly" in stderr, stderr[-2000:]
     from flexarm_ros.io.bags import read_bag
@@ -224,6 +266,7 @@ def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path:
          "--positions", "0.19"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    decoys = [_decoy("tuner")]  # a tuner of "another run": never the one to kill
     try:
         deadline = time.monotonic() + 400.0
         pid = None
@@ -231,18 +274,20 @@ def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path:
             time.sleep(0.2)
             log = tmp_path / "logs" / "tuner.log"
             if log.exists():
-                listing = subprocess.run(["pgrep", "-f", "flexarm_ros.nodes.tuner"],
-                                         capture_output=True, text=True, check=False)
-                pids = [int(p) for p in listing.stdout.split()]
-                if pids:
-                    pid = max(pids)
+                mine = _node_children(proc.pid, "tuner")
+                if mine:
+                    pid = mine[-1]
         assert pid is not None, "the tuner never started"
+        decoys.append(_decoy("tuner"))
         time.sleep(1.5)  # it loads and fits the plant set, then serves ~/tune
         os.kill(pid, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=180.0)
+        assert all(d.poll() is None for d in decoys), "a process the demo did not start was hit"
     finally:
         if proc.poll() is None:
             proc.kill()
+        for decoy in decoys:
+            _end(decoy)
     assert proc.returncode == 1, stdout[-2000:] + stderr[-2000:]
     assert "tuner" in stderr, stderr[-2000:]
     from flexarm_ros.io.bags import read_bag
