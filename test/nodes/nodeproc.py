@@ -152,6 +152,25 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.01)
         return time.monotonic() - start
 
+    def spin_while_progressing(
+        self, predicate: Callable[[], bool], progress: Callable[[], object], stall: float,
+        what: str,
+    ) -> float:
+        """Spin until ``predicate()`` holds, failing when ``progress()`` (e.g. the number of
+        samples received) has not changed for ``stall`` s: a limit against a stalled run that
+        does not depend on how fast a loaded machine runs it."""
+        start = last_change = time.monotonic()
+        seen = progress()
+        while not predicate():
+            now = time.monotonic()
+            if (current := progress()) != seen:
+                seen, last_change = current, now
+            elif now - last_change > stall:
+                msg = f"no progress for {stall} s while waiting for {what} (at {seen})"
+                raise AssertionError(msg)
+            self.executor.spin_once(timeout_sec=0.01)
+        return time.monotonic() - start
+
     def wait_for_endpoints(
         self, *, subscribers: dict[str, int] | None = None,
         publishers: dict[str, int] | None = None, timeout: float = 90.0,

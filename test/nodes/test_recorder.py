@@ -81,8 +81,9 @@ def test_recorder_discovers_types_honours_qos_and_serves_start_split_stop(tmp_pa
     try:
         pub = rclpy.create_node("test_recorder_publisher", context=context)
         p_joint = pub.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-        p_cmd = pub.create_publisher(JointState, "torque_cmd",  # holds all 300: none dropped
-                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        p_cmd = pub.create_publisher(  # its history holds all 300: none dropped
+            JointState, "torque_cmd",
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         p_design = pub.create_publisher(
             String, "excitation/design",
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -176,8 +177,9 @@ def test_killed_recorder_leaves_a_bag_with_every_flushed_message(tmp_path):
         executor.add_node(node)
         # every message must reach the recorder: reliable, a history that holds all the ~3000
         # published (keep-last drops the oldest unacknowledged), matched before the first
-        pub = node.create_publisher(JointState, "joint_states",
-                                    QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE))
+        pub = node.create_publisher(
+            JointState, "joint_states",
+            QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(String, "/recorder/status",
                                  lambda m: statuses.append(json.loads(m.data)), 100)
         assert _spin_until(executor, lambda: bool(statuses) and "/joint_states" in statuses[-1][

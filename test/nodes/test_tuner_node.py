@@ -191,9 +191,10 @@ def test_tune_sets_the_verified_gains_and_the_loop_then_matches_the_offline_simu
                 "plant_sim")
     last_ns = steps * PERIOD_NS
     probe.spin_until(lambda: bool(state), 90.0, "the first sample")  # (plant_sim's start-up)
-    probe.spin_until(
+    probe.spin_while_progressing(  # (a limit on progress: a loaded machine is slow)
         lambda: any(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= last_ns
-                    for _, m in state[-50:]), 45.0, f"the state of sample {steps}")
+                    for _, m in state[-50:]),
+        lambda: len(state), 20.0, f"the state of sample {steps}")
     procs.stop("plant_sim")
     probe.spin_for(1.0)
     rows = _rows(state)

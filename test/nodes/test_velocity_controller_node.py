@@ -172,7 +172,8 @@ def _wait_samples(probe: Probe, state: list[tuple[float, Any]], last: int, timeo
         )
 
     probe.spin_until(lambda: bool(state), 90.0, "the first sample")  # (plant_sim's start-up)
-    probe.spin_until(done, timeout, f"the state of sample {last}")
+    # (a limit on progress: a loaded machine runs the lock-step loop at 50-100 samples/s)
+    probe.spin_while_progressing(done, lambda: len(state), timeout, f"the state of sample {last}")
 
 
 def _columns(rows: dict[int, dict[str, float]], first: int, last: int) -> dict[str, np.ndarray]:
