@@ -177,7 +177,9 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
                                      f"excitation {last(exc_status)}; plant {last(plant_status)}")
             return bool(s.get("saved"))
 
-        wall = probe.spin_until(saved, 240.0, f"the FRF file ({plant})")
+        # (a limit on progress, not on the total: a loaded machine runs the loop at ~50 samples/s)
+        wall = probe.spin_while_progressing(saved, lambda: len(joints), 30.0,
+                                            f"the FRF file ({plant})")
         probe.spin_for(0.6)  # one more plant status
         status = {"estimator": last(est_status), "plant": last(plant_status),
                   "controller": last(vc_status), "wall": wall}
@@ -196,6 +198,7 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
         probe.close()
 
 
+@pytest.mark.timeout(900)  # two identifications of 5000 lock-step samples: minutes under load
 def test_identification_through_the_bridge_gives_the_plant_sim_frf(
     tmp_path: Path, plant_file: Path,
 ) -> None:

@@ -214,7 +214,9 @@ def test_closed_loop_frf_in_ros_equals_offline_estimate_and_zoh_plant(
             )
         return bool(s.get("saved"))
 
-    wall = probe.spin_until(saved, 80.0, "the FRF file of frf_estimator")
+    # (a limit on progress, not on the total: a loaded machine runs the loop at ~60 samples/s)
+    wall = probe.spin_while_progressing(saved, lambda: len(joints), 20.0,
+                                        "the FRF file of frf_estimator")
     probe.spin_until(lambda: last(exc_status).get("done", False), 10.0, "excitation done")
     final_status = [s for s in _json_records(est_status) if s["saved"]][-1]
     assert final_status["error"] is None
