@@ -141,13 +141,18 @@ class Client(Node):
         self.on_sample = None
         self.create_subscription(JointState, "joint_states", self._on_joint, qos)
         self.create_subscription(Imu, "accel", self.accel.append, qos)
-        self.create_subscription(String, "drive_bridge/status", lambda m: setattr(self, "status", json.loads(m.data)), 10)
+        self.status_log: list[tuple[float, dict]] = []  # (receipt time, status)
+        self.create_subscription(String, "drive_bridge/status", self._on_status, 10)
         faults_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(String, "drive_bridge/faults", lambda m: self.faults.append(json.loads(m.data)), faults_qos)
         self.pub = self.create_publisher(JointState, "torque_cmd", QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.enable = self.create_client(Trigger, "drive_bridge/enable")
+
+    def _on_status(self, msg: String) -> None:
+        self.status = json.loads(msg.data)
+        self.status_log.append((time.monotonic(), self.status))
 
     def _on_joint(self, msg: JointState) -> None:
         self.samples.append(msg)
@@ -278,11 +283,16 @@ def test_real_time_fault_is_reported_and_lost_drive_trips_the_watchdog(
     client.create_timer(0.01, lambda: client.command(0.2))  # a live commander, 100 Hz
     try:
         assert spin_until(executor, lambda: client.status.get("state") == "OPERATION ENABLED", 30.0), client.status
-        count0, t0 = len(client.samples), time.monotonic()
-        spin_until(executor, lambda: False, 1.0)
+        count0, t0, logged0 = len(client.samples), time.monotonic(), len(client.status_log)
+        spin_until(executor, lambda: len(client.status_log) >= logged0 + 3, 5.0)
         rate_seen = (len(client.samples) - count0) / (time.monotonic() - t0)
-        print(f"real time at {rate:g} Hz: joint_states received at {rate_seen:.0f} Hz, status {client.status}")
-        assert rate_seen > 0.3 * rate  # a loaded 2-core machine drops some; the bench measures it
+        (ta, a), (tb, b) = client.status_log[logged0], client.status_log[-1]
+        rate_drive = (b["samples_received"] - a["samples_received"]) / (tb - ta)
+        print(f"real time at {rate:g} Hz: drive samples at {rate_drive:.0f} Hz, joint_states "
+              f"received at {rate_seen:.0f} Hz, status {client.status}")
+        # Best effort guarantees no delivery rate (a loaded 2-core machine drops many; the bench
+        # measures it): the bridge's own count of drive samples (each published) shows real time.
+        assert rate_drive > 0.3 * rate and rate_seen > 0
         assert client.samples[-1].effort[0] == pytest.approx(0.2, abs=TORQUE_QUANTUM)
 
         emulator.send("fault 0x2310")
