@@ -20,6 +20,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from flexarm_ros.io.loop_topics import LOOP_TOPICS, QosSpec, TimingMode, loop_qos
 
@@ -133,7 +134,12 @@ def loop_publisher(node: Node, msg_type: Any, topic: str, timing_mode: TimingMod
     spec = loop_qos(LOOP_TOPICS[topic], timing_mode, "publisher", depth=depth)
     events = PublisherEventCallbacks(
         incompatible_qos=_incompatible_qos_warning(node, topic, "publisher", spec))
-    return node.create_publisher(msg_type, topic, qos_profile(spec), event_callbacks=events)
+    # qos_overrides./<topic>.publisher.* at start-up (e.g. a history that holds a whole run
+    # for a reader that must get every sample); the rule's profile is the default
+    return node.create_publisher(
+        msg_type, topic, qos_profile(spec), event_callbacks=events,
+        qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+    )
 
 
 def loop_subscription(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None],

@@ -23,7 +23,8 @@ Topics (all relative, SI units)
     ``timing_mode: real_time`` they are published late (still counted): there the controller
     applies the latest value (``additive_input.synchronous: false``), the estimator divides by
     the measured torque, and the value is the reference of its sample all the same.
-``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000)
+``excitation/signal`` (sensor_msgs/JointState, published; reliable, keep last 1000; start-up
+    parameters ``qos_overrides./excitation/signal.publisher.depth`` etc. override it)
     One message per encoder sample, stamped with that sample's stamp ``k T``: ``name =
     ['excitation']``, ``effort[0]`` = the excitation value [N m for ``torque``, rad/s for
     ``velocity_setpoint``], ``position[0]`` = the experiment's sample index ``n = k - k0`` (so

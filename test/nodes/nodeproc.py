@@ -114,21 +114,22 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._clients: dict[str, Any] = {}
+        self._subscriptions: list[Any] = []
 
     # ------------------------------------------------------------------ topics
     def record(self, topic: str, msg_type: type, qos: Any) -> list[tuple[float, Any]]:
         """Subscribe ``topic``; return the list that receives ``(time.monotonic(), msg)``."""
         store: list[tuple[float, Any]] = []
-        self.node.create_subscription(
+        self._subscriptions.append(self.node.create_subscription(
             msg_type, topic, lambda msg: store.append((time.monotonic(), msg)), qos
-        )
+        ))
         return store
 
     def subscribe(
         self, topic: str, msg_type: type, qos: Any, callback: Callable[[Any], None]
     ) -> None:
         """Subscribe ``topic`` with ``callback``."""
-        self.node.create_subscription(msg_type, topic, callback, qos)
+        self._subscriptions.append(self.node.create_subscription(msg_type, topic, callback, qos))
 
     def publisher(self, topic: str, msg_type: type, qos: Any) -> Any:
         """Create a publisher on ``topic``."""
@@ -151,11 +152,34 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.01)
         return time.monotonic() - start
 
+    def spin_while_progressing(
+        self, predicate: Callable[[], bool], progress: Callable[[], object], stall: float,
+        what: str,
+    ) -> float:
+        """Spin until ``predicate()`` holds, failing when ``progress()`` (e.g. the number of
+        samples received) has not changed for ``stall`` s: a limit against a stalled run that
+        does not depend on how fast a loaded machine runs it."""
+        start = last_change = time.monotonic()
+        seen = progress()
+        while not predicate():
+            now = time.monotonic()
+            if (current := progress()) != seen:
+                seen, last_change = current, now
+            elif now - last_change > stall:
+                msg = f"no progress for {stall} s while waiting for {what} (at {seen})"
+                raise AssertionError(msg)
+            self.executor.spin_once(timeout_sec=0.01)
+        return time.monotonic() - start
+
     def wait_for_endpoints(
         self, *, subscribers: dict[str, int] | None = None,
-        publishers: dict[str, int] | None = None, timeout: float = 40.0,
+        publishers: dict[str, int] | None = None, timeout: float = 90.0,
     ) -> None:
-        """Wait until each topic has at least the given numbers of subscribers/publishers."""
+        """Wait until each topic has at least the given numbers of subscribers/publishers.
+
+        (The waits on endpoints allow 90 s: a node's start-up, mostly imports, took 30-60 s on
+        this 2-core machine under the load of parallel test runs.)
+        """
         subs = subscribers or {}
         pubs = publishers or {}
 
@@ -166,7 +190,7 @@ class Probe:
 
         self.spin_until(ready, timeout, f"endpoints subscribers={subs} publishers={pubs}")
 
-    def wait_matched(self, publisher: Any, count: int = 1, timeout: float = 20.0) -> None:
+    def wait_matched(self, publisher: Any, count: int = 1, timeout: float = 90.0) -> None:
         """Wait until ``publisher`` is matched with ``count`` subscriptions, then 0.3 s more.
 
         The graph (:meth:`wait_for_endpoints`) shows a subscription before the DDS endpoints
@@ -175,6 +199,23 @@ class Probe:
         self.spin_until(lambda: publisher.get_subscription_count() >= count, timeout,
                         f"{count} matched subscription(s) of {publisher.topic_name}")
         self.spin_for(0.3)
+
+    def wait_subscriptions_matched(self, topics: dict[str, int], timeout: float = 90.0) -> None:
+        """Wait until each of the probe's subscriptions on ``topics`` is matched with at least
+        the given number of publishers (DDS matching, not the graph), then 0.3 s more.
+
+        A volatile reader gets only what a writer publishes after the two matched, so a test
+        that asserts every sample of a topic waits for this before the node starts publishing.
+        """
+        def ready() -> bool:
+            for topic, n in topics.items():
+                subs = [s for s in self._subscriptions if s.topic_name == topic]
+                if not subs or min(s.get_publisher_count() for s in subs) < n:
+                    return False
+            return True
+
+        self.spin_until(ready, timeout, f"matched publishers {topics}")
+        self.spin_for(0.3)  # (the writer's side of the match may follow a moment later)
 
     # ------------------------------------------------------------- parameters
     def _client(self, node_name: str) -> Any:

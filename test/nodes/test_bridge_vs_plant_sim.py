@@ -179,7 +179,9 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
                                      f"excitation {last(exc_status)}; plant {last(plant_status)}")
             return bool(s.get("saved"))
 
-        wall = probe.spin_until(saved, 240.0, f"the FRF file ({plant})")
+        # (a limit on progress, not on the total: a loaded machine runs the loop at ~50 samples/s)
+        wall = probe.spin_while_progressing(saved, lambda: len(joints), 30.0,
+                                            f"the FRF file ({plant})")
         probe.spin_for(0.6)  # one more plant status
         status = {"estimator": last(est_status), "plant": last(plant_status),
                   "controller": last(vc_status), "wall": wall}
@@ -198,6 +200,7 @@ def _measure(out_file: Path, plant: str, status_topic: str) -> dict[str, Any]:
         probe.close()
 
 
+@pytest.mark.timeout(900)  # two identifications of 5000 lock-step samples: minutes under load
 def test_identification_through_the_bridge_gives_the_plant_sim_frf(
     tmp_path: Path, plant_file: Path,
 ) -> None:
@@ -337,6 +340,9 @@ def _offline_loop(plant_file: Path, *, delay: bool, meas: np.ndarray | None = No
     return out
 
 
+STATE_DEPTH = 100_000
+
+
 def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
     """Start the controller, arm its built-in step a little after the current sample, return
     the feedback of the STEP_SAMPLES samples from STEP_LEAD before the step."""
@@ -347,6 +353,9 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
                 reference__profile="step", reference__step_time=1e6,
                 reference__amplitude=STEP_AMPLITUDE,
                 stability__model="none"),  # (another plant and rate than the ROM family's)
+        # every record of the window is asserted: a ~/state history that holds the whole run
+        # (a keep-last writer drops the oldest records its readers have not acknowledged)
+        "-p", f"qos_overrides./velocity_controller/state.publisher.depth:={STATE_DEPTH}",
         params_file=CONFIG / "velocity_controller.yaml"), "velocity_controller")
     probe = Probe(f"bridge_step_probe_{plant}")
     try:
@@ -367,6 +376,7 @@ def _step_experiment(procs: Processes, plant: str) -> np.ndarray:
                          f"the step response ({plant})")
         rows = {round(_ns(m) * FS * 1e-9): m for _, m in state}
         ks = range(k_step - STEP_LEAD, k_end)
+        assert max(rows) < ks[0] + STATE_DEPTH, "the run outgrew the ~/state history"
         missing = [k for k in ks if k not in rows]
         assert not missing, f"{plant}: samples missing in ~/state: {missing[:10]}"
         fb = STATE_FIELDS.index("feedback")
