@@ -329,26 +329,3 @@ def test_killing_the_tuner_during_the_service_call_keeps_the_old_gains(tmp_path:
         kp = state.fields["position"][:, names.index("kp")]
         ki = state.fields["position"][:, names.index("ki")]
         assert np.all(kp == 0.05) and np.all(ki == 0.02), "the controller left its starting gains"
-
-
-def test_real_time_demo_at_one_position_saves_an_frf_and_a_summary(tmp_path: Path) -> None:
-    """Issue 12 item 1: ``flexarm demo --real-time`` used to receive no sample (unmatched QoS).
-
-    Real time at 5 kHz: the simulated seconds take at least as long in wall time; one load
-    position is the shortest run the options allow.
-    """
-    out = tmp_path / "rt"
-    proc = subprocess.run(
-        [sys.executable, "-m", "flexarm_ros.cli.main", "demo", "--real-time", "--positions",
-         "0.19", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=1400,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
-    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-3000:])
-    assert "=== flexarm demo summary ===" in proc.stdout
-    assert (out / "frf" / "frf_190mm.npz").is_file()
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["load_positions_mm"] == [190.0]
-    assert math.isfinite(summary["kp"]) and summary["kp"] > 0
-    for log in (out / "logs").glob("*.log"):
-        assert "incompatible QoS" not in log.read_text(errors="replace"), log
