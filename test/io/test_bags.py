@@ -565,12 +565,12 @@ _CHURN = textwrap.dedent("""
     from flexarm_ros.io.bags import BagWriter
     w = BagWriter(sys.argv[1], chunk_size=int(sys.argv[2])).open()
     tid = w.add_topic("joint_states", "sensor_msgs/msg/JointState")
-    n = 2_000_000
+    n = 400_000  # more than the writer gets through before it is killed (< 1 s)
     st = 10**9 + 200000 * np.arange(n)
-    rows = cdr.encode_joint_states(st[:20000], names=["m"], position=np.arange(20000.0))
+    rows = cdr.encode_joint_states(st, names=["m"], position=np.arange(float(n)))
     k = 0
-    while True:  # until killed: a flush every 7 messages, so most of the time is spent in one
-        w.write(tid, int(st[k]), rows[k % 20000].tobytes())
+    while k < n:  # until killed: a flush every 7 messages, so most of the time is spent in one
+        w.write(tid, int(st[k]), rows[k].tobytes())
         k += 1
         if k % 7 == 0:
             w.flush()
@@ -610,14 +610,15 @@ def test_writer_killed_at_random_times_always_leaves_a_bag_rosbags_opens(tmp_pat
             got = [reader.deserialize(raw, c.msgtype).position[0]
                    for c, _, raw in reader.messages()]
         assert len(got) >= 7, trial
-        np.testing.assert_array_equal(got, np.arange(len(got), dtype=float) % 20000)
+        assert len(got) < 400_000, "the writer finished before it was killed"
+        np.testing.assert_array_equal(got, np.arange(len(got), dtype=float))
         # our reader repairs it and finds the same gap-free prefix, plus the complete chunks
         # written after the last flush (a full chunk goes to disk at once; the flush commits it)
         data = read_bag(bag)
         assert [i.kind for i in data.issues] == ["recovered"], data.report()
         pos = data["joint_states"]["position"][:, 0]
         assert pos.size >= len(got)
-        np.testing.assert_array_equal(pos, np.arange(pos.size, dtype=float) % 20000)
+        np.testing.assert_array_equal(pos, np.arange(pos.size, dtype=float))
 
 
 def test_writer_argument_errors(tmp_path):
