@@ -196,7 +196,12 @@ def test_demo_step_matches_prediction(demo_run) -> None:  # noqa: ANN001
     # From equilibrium (settle_time) the prediction error is the velocity noise seen through the
     # loop: measured 1.003 sigma; 2 sigma leaves room for 1.7 sigma of anything systematic.
     assert summary["e_rms"] < 2.0 * NOISE_STD, summary
-    assert summary["step"]["load_position"] == pytest.approx(0.2)
+    # the validation runs at the worst case of the design: the largest Ms, ties (within 1e-3)
+    # to the larger load position
+    positions = [mm / 1000.0 for mm in summary["load_positions_mm"]]
+    top = max(summary["ms"])
+    worst = max(p for p, m in zip(positions, summary["ms"], strict=True) if m >= top - 1e-3)
+    assert summary["step"]["load_position"] == pytest.approx(worst)
     # the disturbance test starts once the step's ringing has died out (disturbance_settle_time)
     assert summary["disturbance"]["e_rms"] < 5.0 * NOISE_STD, summary["disturbance"]
 

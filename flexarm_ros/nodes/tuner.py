@@ -391,16 +391,22 @@ class TunerNode(Node):
         return values
 
     async def _gains_token(self, client: AsyncParameterClient, target: str) -> str:
-        """The target's ``gains.token`` ('' when it has none or does not answer)."""
+        """The target's ``gains.token`` if its design is locked (``gains.locked``), else ''.
+
+        An unlocked controller gets no token: it would only spread the secret into every
+        ``/parameter_events`` record (and bag) of a gain change.
+        """
         try:
-            response = await self._await(client.get_parameters(["gains.token"]),
+            response = await self._await(client.get_parameters(["gains.locked", "gains.token"]),
                                          f"get_parameters on {target!r}")
         except _TuneError:
             return ""
         values = list(response.values)
-        if len(values) != 1 or values[0].type != ParameterType.PARAMETER_STRING:
+        if (len(values) != 2 or values[0].type != ParameterType.PARAMETER_BOOL
+                or not values[0].bool_value
+                or values[1].type != ParameterType.PARAMETER_STRING):
             return ""
-        return str(values[0].string_value)
+        return str(values[1].string_value)
 
     # --------------------------------------------------------------- service
     async def _on_tune(self, _request: Trigger.Request, response: Trigger.Response
