@@ -267,8 +267,9 @@ def processes_fixture(tmp_path: Path) -> Any:
     p.stop_all()
 
 
-def probe_fixture() -> Any:
-    """Pytest fixture body: a :class:`Probe`, closed at teardown (see processes_fixture)."""
-    side = Probe("fault_probe")
+def probe_fixture(request: Any) -> Any:  # noqa: ANN401 - pytest's FixtureRequest
+    """Pytest fixture body: a :class:`Probe` named after the test module, closed at teardown
+    (see processes_fixture)."""
+    side = Probe(f"{request.module.__name__.rsplit('.', 1)[-1]}_probe")
     yield side
     side.close()

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -65,20 +64,6 @@ def _trigger(probe: Probe, service: str) -> Any:
     probe.executor.spin_until_future_complete(future, timeout_sec=20.0)
     assert future.done(), f"{service} did not answer"
     return future.result()
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Processes]:
-    p = Processes(tmp_path)
-    yield p
-    p.stop_all()
-
-
-@pytest.fixture
-def probe() -> Iterator[Probe]:
-    side = Probe("frf_listeners_test_probe")
-    yield side
-    side.close()
 
 
 def test_online_frf_with_two_extra_full_rate_subscribers_equals_the_offline_frf(

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -135,20 +134,6 @@ def _frf_array(msg: Float64MultiArray) -> tuple[np.ndarray, list[str], list[str]
                                         sizes[2]]
     block = np.asarray(msg.data).reshape(sizes)
     return block, dims[0].label.split("=")[1].split(","), dims[1].label.split("=")[1].split(",")
-
-
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Processes]:
-    p = Processes(tmp_path)
-    yield p
-    p.stop_all()
-
-
-@pytest.fixture
-def probe() -> Iterator[Probe]:
-    side = Probe("ident_nodes_test_probe")
-    yield side
-    side.close()
 
 
 # ------------------------------------------------------------------------ end to end

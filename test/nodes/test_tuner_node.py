@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,9 +27,6 @@ from flexarm_ros.model.arm import load_arm_parameters, read_ros_parameters
 from flexarm_ros.model.family import build_family
 from flexarm_ros.model.plant import Plant, save_plant
 from flexarm_ros.model.rom import ActuatorModel
-
-if TYPE_CHECKING:
-    from collections.abc import Iterator
 
 ROOT = Path(__file__).resolve().parents[2]
 CONTROLLER_CONFIG = ROOT / "config" / "velocity_controller.yaml"
@@ -84,20 +81,6 @@ def _rel(got: np.ndarray, ref: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------------------ fixtures
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Processes]:
-    p = Processes(tmp_path)
-    yield p
-    p.stop_all()
-
-
-@pytest.fixture
-def probe() -> Iterator[Probe]:
-    side = Probe("tuner_test_probe")
-    yield side
-    side.close()
-
-
 def _qos(*, latched: bool = False, depth: int = 10_000) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,9 +32,6 @@ from flexarm_ros.model.arm import load_arm_parameters, read_ros_parameters
 from flexarm_ros.model.family import RomFamily, build_family
 from flexarm_ros.model.plant import Plant
 from flexarm_ros.model.rom import ActuatorModel
-
-if TYPE_CHECKING:
-    from collections.abc import Iterator
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "velocity_controller.yaml"
@@ -111,20 +108,6 @@ def _rel(got: np.ndarray, ref: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------------------ fixtures
-@pytest.fixture
-def procs(tmp_path: Path) -> Iterator[Processes]:
-    p = Processes(tmp_path)
-    yield p
-    p.stop_all()
-
-
-@pytest.fixture
-def probe() -> Iterator[Probe]:
-    side = Probe("velocity_controller_test_probe")
-    yield side
-    side.close()
-
-
 def _reliable(depth: int = 10_000) -> Any:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
