@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from flexarm_ros.errors import ConfigError, SimulationError
+from flexarm_ros.errors import ConfigError
 from flexarm_ros.multibody.parameters import BenchArmParameters, load_bench_arm
 from flexarm_ros.multibody.plant import FAILED, MultibodyPlant, PlantReading
 
@@ -125,16 +125,11 @@ class MultibodyBackend:
             If the payload has a rotary inertia (it cannot be moved live).
         """
         value = float(position) if isinstance(position, (int, float)) else math.nan
-        stage = self.plant.parameters.stage
-        payload = value + self.mounting_offset
-        if not (0.0 <= payload <= stage.arm_length):
-            msg = (f"Bench-arm parameter 'payload_position' must lie on the arm, in [0, "
-                   f"{stage.arm_length!r}] m, got {payload!r} (dial {position!r} m + mounting "
-                   f"offset {self.mounting_offset!r} m).")
-            raise ConfigError(msg)
-        if stage.payload_inertia > 0.0 and not self.failed:
-            msg = "Moving a payload with rotary inertia is not supported; set payload_inertia = 0."
-            raise SimulationError(msg)
+        try:
+            self.plant.check_load_position(value + self.mounting_offset)
+        except ConfigError as err:
+            msg = (f"{err} (dial {position!r} m + mounting offset {self.mounting_offset!r} m)")
+            raise ConfigError(msg) from err
         return value
 
     def stop_torque(self) -> None:

@@ -659,6 +659,27 @@ class MultibodyPlant:
 
     # ------------------------------------------------------------------ load position
 
+    def check_load_position(self, position: float) -> float:
+        """Validate a payload position [m] for :meth:`set_load_position`; nothing changes.
+
+        Raises
+        ------
+        ConfigError
+            If the position is not on the arm.
+        SimulationError
+            If the payload has a rotary inertia (it cannot be moved while running).
+        """
+        stage = self.parameters.stage
+        value = float(position) if isinstance(position, (int, float)) else math.nan
+        if not (0.0 <= value <= stage.arm_length):
+            msg = (f"Bench-arm parameter 'payload_position' must lie on the arm, in [0, "
+                   f"{stage.arm_length!r}] m, got {position!r}.")
+            raise ConfigError(msg)
+        if stage.payload_inertia > 0.0 and self.state != FAILED:
+            msg = "Moving a payload with rotary inertia is not supported; set payload_inertia = 0."
+            raise SimulationError(msg)
+        return value
+
     def set_load_position(self, position: float) -> None:
         """Move the payload to ``position`` [m] between two samples.
 
@@ -671,18 +692,10 @@ class MultibodyPlant:
         ConfigError
             If the position is not on the arm (nothing changes).
         """
-        stage = self.parameters.stage
-        value = float(position) if isinstance(position, (int, float)) else math.nan
-        if not (0.0 <= value <= stage.arm_length):
-            msg = (f"Bench-arm parameter 'payload_position' must lie on the arm, in [0, "
-                   f"{stage.arm_length!r}] m, got {position!r}.")
-            raise ConfigError(msg)
+        value = self.check_load_position(position)
         if self.state == FAILED:
             self.load_position = value
             return
-        if stage.payload_inertia > 0.0:
-            msg = "Moving a payload with rotary inertia is not supported; set payload_inertia = 0."
-            raise SimulationError(msg)
         self.load_position = value
         self._start_step = self.step_index
         self._build(initial=(self._q.copy(), self._v.copy()))
